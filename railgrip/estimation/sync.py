@@ -640,9 +640,12 @@ def refine_offset_by_moment(
     B = np.column_stack([y, psi_dot, np.ones_like(y)])
     Q, _ = np.linalg.qr(B)
     rM = M - Q @ (Q.T @ M)
-    rD = D - (D @ Q) @ Q.T
-    num = rD @ rM
-    den = np.sqrt(np.einsum("ij,ij->i", rD, rD)) + 1e-300
+    # with rD = D - D Q Q^T (each row of D with [y, psi', 1] projected out) and Q^T rM = 0:
+    # rD rM = D rM and |rD|^2 = |D|^2 - |D Q|^2, so rD is never formed
+    num = D @ rM
+    DQ = D @ Q
+    rd2 = np.einsum("ij,ij->i", D, D) - np.einsum("ij,ij->i", DQ, DQ)
+    den = np.sqrt(np.maximum(rd2, 0.0)) + 1e-300
     score = num / den  # signed: the coefficient of d must be positive
     j = int(np.argmax(score))
     gain = float(score[j] ** 2 / max(rM @ rM, 1e-300)) if score[j] > 0 else 0.0

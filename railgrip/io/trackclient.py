@@ -43,6 +43,7 @@ Not thread-safe: one client per worker thread (a service's worker is one thread)
 from __future__ import annotations
 
 import collections
+import math
 import time
 from collections.abc import Callable, Iterable
 from typing import NamedTuple
@@ -222,12 +223,13 @@ class TrackClient:
         xa = np.asarray(x, dtype=np.float64)
         if xa.size == 0:
             return np.empty(xa.shape)
-        if not np.all(np.isfinite(xa)):
+        lo, hi = float(xa.min()), float(xa.max())  # NaN propagates, inf is not finite
+        if not (math.isfinite(lo) and math.isfinite(hi)):
             raise TrackError(f"route {route!r}: chainage requested is not finite: {x!r}")
-        k = np.floor(xa / self.chunk_m).astype(np.int64)
-        k0, k1 = int(k.min()), int(k.max())
+        k0, k1 = math.floor(lo / self.chunk_m), math.floor(hi / self.chunk_m)
         if k0 == k1:
             return np.asarray(self._chunk(route, k0).d_at(xa), dtype=np.float64)
+        k = np.floor(xa / self.chunk_m).astype(np.int64)
         out = np.empty(xa.shape)
         for kk in range(k0, k1 + 1):
             sel = k == kk

@@ -57,6 +57,7 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 import scipy.fft
 
@@ -157,6 +158,29 @@ def _finite_number(v) -> bool:
     return not isinstance(v, bool) and isinstance(v, int | float | np.number) and math.isfinite(v)
 
 
+@numba.njit(cache=True)
+def _interp_uniform(x, x0, dx, d, tol, out):  # pragma: no cover - compiled
+    """Linear interpolation of samples ``d`` on the grid ``x0 + i dx`` at ``x`` into ``out``.
+
+    Returns 0, or 1 if an x is not finite, or 2 if one is outside the grid by more than
+    ``tol`` (``out`` is then incomplete). Within ``tol`` of an end the end value is taken.
+    """
+    n = d.shape[0]
+    x_end = x0 + (n - 1) * dx
+    for k in range(x.shape[0]):
+        if not math.isfinite(x[k]):
+            return 1
+    for k in range(x.shape[0]):
+        if x[k] < x0 - tol or x[k] > x_end + tol:
+            return 2
+    for k in range(x.shape[0]):
+        u = (x[k] - x0) / dx
+        i = min(max(int(math.floor(u)), 0), n - 2)
+        frac = min(max(u - i, 0.0), 1.0)
+        out[k] = d[i] + frac * (d[i + 1] - d[i])
+    return 0
+
+
 @dataclass(frozen=True, eq=False)
 class Track:
     """Lateral alignment of one route on a uniform chainage grid.
@@ -233,21 +257,19 @@ class Track:
 
         Raises TrackError if any x is outside [x0_m, x_end_m] or not finite (no
         extrapolation). A scalar x gives a float, an array an array of the same shape.
+        One compiled pass (:func:`_interp_uniform`) checks and interpolates: the estimators
+        call this once per frame and the fine registration on ~80 000 points a second.
         """
         xa = np.asarray(x, dtype=np.float64)
         if xa.size == 0:
             return np.empty(xa.shape)
-        if not np.all(np.isfinite(xa)):
+        out = np.empty(xa.shape)
+        status = _interp_uniform(xa.ravel(), self.x0_m, self.dx_m, self.d_m, self._tol(),
+                                 out.reshape(-1))  # fmt: skip
+        if status == 1:
             raise TrackError(f"route {self.route!r}: chainage requested is not finite: {x!r}")
-        lo, hi = float(xa.min()), float(xa.max())
-        tol = self._tol()
-        if lo < self.x0_m - tol or hi > self.x_end_m + tol:
-            raise self._range_error("chainage requested", lo, hi)
-        u = (xa - self.x0_m) / self.dx_m
-        i = np.clip(np.floor(u).astype(np.intp), 0, self.d_m.size - 2)
-        frac = np.clip(u - i, 0.0, 1.0)
-        d = self.d_m
-        out = d[i] + frac * (d[i + 1] - d[i])
+        if status == 2:
+            raise self._range_error("chainage requested", float(np.min(xa)), float(np.max(xa)))
         return float(out) if out.ndim == 0 else out
 
     def slice(self, from_m: float, to_m: float) -> Track:
