@@ -126,6 +126,19 @@ class _Ring:
             return self.buf[: self.count]
         return np.roll(self.buf, -self.head, axis=0)
 
+    def column_range(self, col: int, last: int) -> tuple[float, float]:
+        """(min, max) of column ``col`` over the newest ``last`` rows, without reordering."""
+        if last >= self.count:
+            c = self.buf[: self.count, col]
+            return float(c.min()), float(c.max())
+        i = self.head - last  # the newest rows: [head - last, head) around the ring
+        if i >= 0:
+            c = self.buf[i : self.head, col]
+            return float(c.min()), float(c.max())
+        a, b = self.buf[i:, col], self.buf[: self.head, col]
+        return (float(min(a.min(), b.min())) if b.size else float(a.min()),
+                float(max(a.max(), b.max())) if b.size else float(a.max()))  # fmt: skip
+
 
 class _FineTracker:
     """Offset model a + b (x - x_ref) fitted to the moment-fit registrations of a train.
@@ -383,11 +396,12 @@ class AdhesionEstimator:
                                        x[:, I_PSID], d, frame.speed_mps)  # fmt: skip
         if ar is None and grey is None:
             return None
-        rows = self._ring.rows()
+        last = self._ring.count
         if self._mu is not None and self.classifier is not None:  # what the class rests on
-            rows = rows[-max(10, round(self.config.friction_window_s * self._rate)) :]
-        span = self._aligned(rows[:, self._X])
-        span = rows[:, self._X] if span is None else span
+            last = max(10, round(self.config.friction_window_s * self._rate))
+        lo, hi = self._ring.column_range(self._X, last)
+        span = self._aligned(np.array([lo, hi]))  # a line in x: its ends map to the ends
+        span = np.array([lo, hi]) if span is None else span
         offset = None
         if self._fine is not None and x_ff is not None:
             offset = float(x_tag[-1] - x_ff[-1])

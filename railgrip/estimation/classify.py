@@ -39,6 +39,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 from scipy.stats import chi2
 
@@ -83,15 +84,72 @@ class ClassModel:
     mu_true: float  # mean true friction coefficient in the class's calibration runs [-]
 
 
-def _bracket(grid: np.ndarray, v: float) -> tuple[int, int, float]:
+@numba.njit(cache=True)
+def _bracket(grid, v):  # pragma: no cover - compiled
     """Indices and weight of linear interpolation in a sorted grid, clamped at the ends."""
+    n = grid.shape[0]
     if v <= grid[0]:
         return 0, 0, 0.0
-    if v >= grid[-1]:
-        n = len(grid) - 1
-        return n, n, 0.0
-    j = int(np.searchsorted(grid, v)) - 1
-    return j, j + 1, float((v - grid[j]) / (grid[j + 1] - grid[j]))
+    if v >= grid[n - 1]:
+        return n - 1, n - 1, 0.0
+    j = np.searchsorted(grid, v) - 1
+    return j, j + 1, (v - grid[j]) / (grid[j + 1] - grid[j])
+
+
+@numba.njit(cache=True)
+def _qda(speeds, log_exc, means, covs, V, lx, phi, post):  # pragma: no cover - compiled
+    """Posteriors (into ``post``) and the smallest squared Mahalanobis distance of ``phi``.
+
+    ``means`` (n_classes, n_speeds, n_exc, k), ``covs`` (..., k, k): each class's Gaussian
+    is interpolated linearly in speed V, then in log excitation ``lx`` (the cells' log
+    excitations interpolated in speed too), equal priors. Covariances are positive definite
+    (sample covariances plus a diagonal floor, and convex combinations of them): Cholesky.
+    """
+    i0, i1, wv = _bracket(speeds, V)
+    e = (1 - wv) * log_exc[i0] + wv * log_exc[i1]
+    order = np.argsort(e)
+    j0, j1, we = _bracket(e[order], lx)
+    j0, j1 = order[j0], order[j1]
+    nc, k = means.shape[0], means.shape[3]
+    logp = np.empty(nc)
+    d2min = np.inf
+    L = np.zeros((k, k))
+    z = np.empty(k)
+    for c in range(nc):
+        m0 = (1 - wv) * means[c, i0, j0] + wv * means[c, i1, j0]
+        m1 = (1 - wv) * means[c, i0, j1] + wv * means[c, i1, j1]
+        c0 = (1 - wv) * covs[c, i0, j0] + wv * covs[c, i1, j0]
+        c1 = (1 - wv) * covs[c, i0, j1] + wv * covs[c, i1, j1]
+        diff = phi - ((1 - we) * m0 + we * m1)
+        cov = (1 - we) * c0 + we * c1
+        logdet = 0.0
+        for i in range(k):  # cov = L L^T, then L z = diff
+            for j in range(i + 1):
+                acc = cov[i, j]
+                for q in range(j):
+                    acc -= L[i, q] * L[j, q]
+                if i == j:
+                    L[i, i] = np.sqrt(acc)
+                    logdet += 2.0 * np.log(L[i, i])
+                else:
+                    L[i, j] = acc / L[j, j]
+            acc = diff[i]
+            for q in range(i):
+                acc -= L[i, q] * z[q]
+            z[i] = acc / L[i, i]
+        d2 = 0.0
+        for i in range(k):
+            d2 += z[i] * z[i]
+        d2min = min(d2min, d2)
+        logp[c] = -0.5 * d2 - 0.5 * logdet
+    top = logp.max()
+    tot = 0.0
+    for c in range(nc):
+        post[c] = np.exp(logp[c] - top)
+        tot += post[c]
+    for c in range(nc):
+        post[c] /= tot
+    return d2min
 
 
 class Classifier:
@@ -119,6 +177,9 @@ class Classifier:
             for c, m in cal["classes"].items()
         }
         self._outlier = float(chi2.ppf(1 - 1e-7, len(self.names)))
+        self._classes = tuple(self.models)
+        self._means = np.stack([m.mean for m in self.models.values()])
+        self._covs = np.stack([m.cov for m in self.models.values()])
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_PATH, **kw) -> Classifier:
@@ -130,29 +191,16 @@ class Classifier:
             ) from None
         return cls(data, **kw)
 
-    def _gauss(self, model: ClassModel, V: float, log_exc: float):
-        i0, i1, wv = _bracket(self.speeds, V)
-        mean = (1 - wv) * model.mean[i0] + wv * model.mean[i1]  # (n_exc, k)
-        cov = (1 - wv) * model.cov[i0] + wv * model.cov[i1]
-        e = (1 - wv) * self.log_exc[i0] + wv * self.log_exc[i1]  # (n_exc,)
-        order = np.argsort(e)
-        j0, j1, we = _bracket(e[order], log_exc)
-        j0, j1 = order[j0], order[j1]
-        return (1 - we) * mean[j0] + we * mean[j1], (1 - we) * cov[j0] + we * cov[j1]
-
     def posterior(self, phi: np.ndarray, V: float, log_exc: float):
-        """Class posteriors and the smallest squared Mahalanobis distance."""
-        logp, d2min = {}, math.inf
-        for c, m in self.models.items():
-            mean, cov = self._gauss(m, V, log_exc)
-            diff = phi - mean
-            d2 = float(diff @ np.linalg.solve(cov, diff))
-            d2min = min(d2min, d2)
-            logp[c] = -0.5 * d2 - 0.5 * float(np.linalg.slogdet(cov)[1])
-        top = max(logp.values())
-        w = {c: math.exp(v - top) for c, v in logp.items()}
-        tot = sum(w.values())
-        return {c: v / tot for c, v in w.items()}, d2min
+        """Class posteriors and the smallest squared Mahalanobis distance.
+
+        Each class's mean and covariance are interpolated bilinearly in speed and log
+        excitation between the four nearest cells (:func:`_qda`, compiled: this runs for
+        every window of every train)."""
+        post = np.empty(len(self._classes))
+        d2min = _qda(self.speeds, self.log_exc, self._means, self._covs, float(V),
+                     float(log_exc), np.asarray(phi, dtype=float), post)  # fmt: skip
+        return dict(zip(self._classes, post.tolist(), strict=True)), d2min
 
     def classify(self, features: dict, speed_mps: float) -> tuple[str, float | None, float]:
         """(class, mu_estimate, confidence) for one window's features."""

@@ -33,16 +33,20 @@ Solving equilibrates the normal matrix by its diagonal,
 columns of very different scale (forces ~1e4 N beside displacements ~1e-3 m) harmless; the
 reported condition number is that of the equilibrated normal matrix (= cond(X D^-1/2)^2).
 
-No batched (train-axis) form: frames of different trains arrive at different times on the
-bus, and with a 2 x 2 closed-form solve the per-stream object costs a few microseconds per
-10-row frame (bench/bench_lsq.py).
+The ring-buffer updates (:func:`_sls_push`, :func:`_ma_push`) and the AR(2) zero and poles
+(:func:`_ar2_one`) are numba-compiled: the lsq service runs them for every 10-row frame of
+every train, where numpy's per-call overhead (~1 us a call, dozens of calls a frame) was
+most of the cost. No batched (train-axis) form: frames of different trains arrive at
+different times on the bus (bench/bench_lsq.py).
 """
 
 from __future__ import annotations
 
+import cmath
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from railgrip.errors import ParameterError
@@ -144,6 +148,107 @@ def _solve_2x2(a: float, c: float, e: float, r0: float, r1: float):
     return z * s, math.inf, "lstsq"
 
 
+# --------------------------------------------------------------------------------------
+# Compiled ring-buffer kernels
+# --------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def _gram(Z, G):  # pragma: no cover - compiled
+    """G = Z^T Z."""
+    q = Z.shape[1]
+    for a in range(q):
+        for b in range(q):
+            acc = 0.0
+            for r in range(Z.shape[0]):
+                acc += Z[r, a] * Z[r, b]
+            G[a, b] = acc
+
+
+@numba.njit(cache=True)
+def _sls_push(Z, G, head, n, since, X, y, resum_every):  # pragma: no cover - compiled
+    """Write rows [X | y | 1] into the ring Z from slot ``head`` and update G = Z^T Z.
+
+    Returns (ok, head, n, since, resummed); ``ok`` False (nothing changed) if a value of the
+    frame is not finite.
+    """
+    w, q = Z.shape
+    p = q - 2
+    m = X.shape[0]
+    for r in range(m):
+        if not math.isfinite(y[r]):
+            return False, head, n, since, False
+        for j in range(p):
+            if not math.isfinite(X[r, j]):
+                return False, head, n, since, False
+    if m >= w:
+        off = m - w
+        for r in range(w):
+            for j in range(p):
+                Z[r, j] = X[off + r, j]
+            Z[r, p] = y[off + r]
+            Z[r, p + 1] = 1.0
+        _gram(Z, G)
+        return True, 0, w, 0, True
+    for r in range(m):
+        k = (head + r) % w
+        for a in range(q):  # the row that leaves (zeros in an empty slot)
+            za = Z[k, a]
+            for b in range(q):
+                G[a, b] -= za * Z[k, b]
+        for j in range(p):
+            Z[k, j] = X[r, j]
+        Z[k, p] = y[r]
+        Z[k, p + 1] = 1.0
+        for a in range(q):
+            za = Z[k, a]
+            for b in range(q):
+                G[a, b] += za * Z[k, b]
+    head = (head + m) % w
+    n = min(n + m, w)
+    since += m
+    if since >= resum_every:
+        _gram(Z, G)
+        return True, head, n, 0, True
+    return True, head, n, since, False
+
+
+@numba.njit(cache=True)
+def _ma_push(v, ok, head, filled, since, total, count, values, resum_every):  # pragma: no cover
+    """Push ``values`` (non-finite: invalid) into the ring (v, ok) of a moving average.
+
+    Returns (head, filled, since, total, count); an invalid slot holds 0 in ``v``.
+    """
+    w = v.shape[0]
+    m = values.shape[0]
+    start = 0
+    if m >= w:
+        start = m - w
+        head, filled, since = 0, w, resum_every  # rewritten whole: re-sum below
+    for r in range(start, m):
+        k = (head + r - start) % w
+        x = values[r]
+        good = math.isfinite(x)
+        total -= v[k]
+        count -= 1 if ok[k] else 0
+        v[k] = x if good else 0.0
+        ok[k] = good
+        total += v[k]
+        count += 1 if good else 0
+    if m < w:
+        head = (head + m) % w
+        filled = min(filled + m, w)
+        since += m
+    if since >= resum_every:
+        total = 0.0
+        count = 0
+        for k in range(w):
+            total += v[k]
+            count += 1 if ok[k] else 0
+        since = 0
+    return head, filled, since, total, count
+
+
 @dataclass(frozen=True)
 class LsqSolution:
     """One sliding-window least-squares solution.
@@ -188,9 +293,6 @@ class SlidingLeastSquares:
     min_rows : int, optional
         If given, :meth:`solve` answers once the window holds at least this many rows
         (>= n_params); by default only once the window is full.
-    check_finite : bool
-        Reject frames containing NaN or inf (a non-finite row would poison the sums until it
-        had left the window and the next re-sum). Default True.
 
     Notes
     -----
@@ -214,7 +316,6 @@ class SlidingLeastSquares:
         *,
         resum_every: int | None = None,
         min_rows: int | None = None,
-        check_finite: bool = True,
     ):
         self.n_params = _check_int("n_params", n_params, 1)
         self.window = _check_int("window", window, self.n_params)
@@ -229,7 +330,6 @@ class SlidingLeastSquares:
                 raise ParameterError(
                     f"min_rows ({min_rows}) cannot exceed the window ({self.window} rows)"
                 )
-        self.check_finite = bool(check_finite)
         p = self.n_params
         self._Z = np.zeros((self.window, p + 2))
         self._G = np.zeros((p + 2, p + 2))
@@ -290,7 +390,7 @@ class SlidingLeastSquares:
         """
         X = np.asarray(X_rows, dtype=float)
         y = np.asarray(y_rows, dtype=float)
-        p, w = self.n_params, self.window
+        p = self.n_params
         if X.ndim != 2 or X.shape[1] != p or y.shape != (X.shape[0],):
             raise ParameterError(
                 f"push expects X_rows (m, {p}) and y_rows (m,), got {X.shape} and {y.shape}"
@@ -298,52 +398,16 @@ class SlidingLeastSquares:
         m = X.shape[0]
         if m == 0:
             return
-        # A sum is non-finite iff an element is non-finite (or the sum overflows: reject too).
-        if self.check_finite and not math.isfinite(float(X.sum()) + float(y.sum())):
+        # a non-finite row would poison the sums until the next re-sum: refuse the frame
+        ok, self._head, self._n, self._since_resum, resummed = _sls_push(
+            self._Z, self._G, self._head, self._n, self._since_resum, X, y, self.resum_every
+        )
+        if not ok:
             raise ParameterError(
                 "push got NaN or inf in a frame; drop the non-finite rows before pushing"
             )
         self.rows_pushed += m
-        Z = self._Z
-        if m >= w:
-            Z[:, :p] = X[m - w :]
-            Z[:, p] = y[m - w :]
-            Z[:, p + 1] = 1.0
-            self._head = 0
-            self._n = w
-            self._resum()
-            return
-        h = self._head
-        e = h + m
-        if e <= w:
-            self._replace(h, e, X, y)
-        else:
-            k = w - h
-            self._replace(h, w, X[:k], y[:k])
-            self._replace(0, e - w, X[k:], y[k:])
-        self._head = e % w
-        self._n = min(self._n + m, w)
-        self._since_resum += m
-        if self._since_resum >= self.resum_every:
-            self._resum()
-
-    def _replace(self, i: int, j: int, X: np.ndarray, y: np.ndarray) -> None:
-        # G += Z_new^T Z_new - Z_old^T Z_old for the slots [i, j) of the ring.
-        blk = self._Z[i:j]
-        old = blk.T @ blk
-        p = self.n_params
-        blk[:, :p] = X
-        blk[:, p] = y
-        if self._n < self.window:  # once full, every slot already holds its 1
-            blk[:, p + 1] = 1.0
-        self._G += blk.T @ blk
-        self._G -= old
-
-    def _resum(self) -> None:
-        Z = self._Z
-        self._G = Z.T @ Z
-        self._since_resum = 0
-        self.resums += 1
+        self.resums += int(resummed)
 
     # -- solutions ----------------------------------------------------------------------
     def solve(self) -> np.ndarray | None:
@@ -362,11 +426,19 @@ class SlidingLeastSquares:
             return None
         p = self.n_params
         G = self._G
-        XtX, Xty = G[:p, :p], G[:p, p]
-        theta, cond, method = solve_normal(XtX, Xty)
-        yty, ysum, n = float(G[p, p]), float(G[p, p + 1]), self._n
-        # r^T r = y^T y - 2 theta^T X^T y + theta^T X^T X theta (eq. B1 summed)
-        rss = max(yty - 2.0 * float(theta @ Xty) + float(theta @ XtX @ theta), 0.0)
+        n = self._n
+        if p == 2:  # the AR(2) and grey-box case, in scalars (one conversion of G)
+            (a, c, r0, _), (_, e, r1, _), (_, _, yty, ysum) = G[:3].tolist()
+            theta, cond, method = _solve_2x2(a, c, e, r0, r1)
+            t0, t1 = theta.tolist()
+            rss = max(yty - 2.0 * (t0 * r0 + t1 * r1)
+                      + (t0 * (a * t0 + c * t1) + t1 * (c * t0 + e * t1)), 0.0)  # fmt: skip
+        else:
+            XtX, Xty = G[:p, :p], G[:p, p]
+            theta, cond, method = solve_normal(XtX, Xty)
+            yty, ysum = float(G[p, p]), float(G[p, p + 1])
+            # r^T r = y^T y - 2 theta^T X^T y + theta^T X^T X theta (eq. B1 summed)
+            rss = max(yty - 2.0 * float(theta @ Xty) + float(theta @ XtX @ theta), 0.0)
         tss = yty - ysum * ysum / n
         r2 = 1.0 - rss / tss if tss > 0.0 else math.nan
         return LsqSolution(theta, cond, n, rss, r2, method)
@@ -448,46 +520,12 @@ class MovingAverage:
     def push_many(self, values) -> float:
         """Push values oldest first (None/NaN are invalid) and return the mean."""
         a = np.asarray(values, dtype=float).ravel()
-        m = a.shape[0]
-        if m == 0:
-            return self.value
-        w = self.window
-        if m >= w:
-            a = a[m - w :]
-            ok = np.isfinite(a)
-            self._v[:] = np.where(ok, a, 0.0)
-            self._ok[:] = ok
-            self._head = 0
-            self._filled = w
-            self._resum()
-            return self.value
-        ok = np.isfinite(a)
-        v = np.where(ok, a, 0.0)
-        h = self._head
-        e = h + m
-        if e <= w:
-            self._replace(h, e, v, ok)
-        else:
-            k = w - h
-            self._replace(h, w, v[:k], ok[:k])
-            self._replace(0, e - w, v[k:], ok[k:])
-        self._head = e % w
-        self._filled = min(self._filled + m, w)
-        self._since_resum += m
-        if self._since_resum >= self.resum_every:
-            self._resum()
+        if a.shape[0]:
+            (self._head, self._filled, self._since_resum, self._sum,
+             self._count) = _ma_push(self._v, self._ok, self._head, self._filled,
+                                     self._since_resum, self._sum, self._count, a,
+                                     self.resum_every)  # fmt: skip
         return self.value
-
-    def _replace(self, i: int, j: int, v: np.ndarray, ok: np.ndarray) -> None:
-        self._sum += float(v.sum()) - float(self._v[i:j].sum())
-        self._count += int(ok.sum()) - int(self._ok[i:j].sum())
-        self._v[i:j] = v
-        self._ok[i:j] = ok
-
-    def _resum(self) -> None:
-        self._sum = float(self._v.sum())
-        self._count = int(self._ok.sum())
-        self._since_resum = 0
 
 
 # --------------------------------------------------------------------------------------
@@ -540,49 +578,54 @@ def ar2_features(theta1, theta2, rate_hz: float) -> dict:
     """
     t1 = np.asarray(theta1, dtype=float)
     t2 = np.asarray(theta2, dtype=float)
-    scalar = t1.ndim == 0 and t2.ndim == 0
+    if t1.ndim == 0 and t2.ndim == 0:
+        z0, wn, zeta, radius, is_real = _ar2_one(float(t1), float(t2), float(rate_hz))
+        return {"theta1": float(t1), "theta2": float(t2), "z0": z0,
+                "pole_freq_hz": wn / (2.0 * math.pi), "pole_damping": zeta,
+                "pole_radius": radius, "poles_real": is_real}  # fmt: skip
     t1, t2 = np.broadcast_arrays(np.atleast_1d(t1), np.atleast_1d(t2))
-    fs = float(rate_hz)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z0 = np.where(t1 != 0.0, -t2 / np.where(t1 != 0.0, t1, 1.0), np.nan)
-        disc = t1 * t1 + 4.0 * t2
-        sq = np.sqrt(disc.astype(complex))
-        za = 0.5 * (t1 + sq)  # |za| >= |zb| when real; conjugates when complex
-        zb = 0.5 * (t1 - sq)
-        is_real = disc >= 0.0
-        dom = np.where(np.abs(za) >= np.abs(zb), za, zb)
-        radius = np.abs(dom)
-        sa = np.log(za) * fs
-        sb = np.log(zb) * fs
-        sd = np.log(dom) * fs
-        # complex pair
-        wn_c = np.abs(sa)
-        ze_c = -sa.real / wn_c
-        # two real poles on the same side of the unit circle (ln z1 ln z2 > 0)
-        la, lb = sa.real, sb.real
-        prod = la * lb
-        same_side = is_real & (za.real > 0.0) & (zb.real > 0.0) & (prod > 0.0)
-        wn_r = np.sqrt(np.where(same_side, prod, 1.0))
-        ze_r = -(la + lb) / (2.0 * wn_r)
-        # dominant pole alone
-        wn_d = np.abs(sd)
-        ze_d = -sd.real / wn_d
-        wn = np.where(~is_real, wn_c, np.where(same_side, wn_r, wn_d))
-        zeta = np.where(~is_real, ze_c, np.where(same_side, ze_r, ze_d))
-    wn = np.where(np.isfinite(wn), wn, np.nan)
-    zeta = np.where(np.isfinite(zeta), zeta, np.nan)
-    out = {
-        "theta1": t1,
-        "theta2": t2,
-        "z0": z0,
-        "pole_freq_hz": wn / (2.0 * np.pi),
-        "pole_damping": zeta,
-        "pole_radius": radius,
-        "poles_real": is_real,
-    }
-    if scalar:
-        out = {k: (bool(v[0]) if k == "poles_real" else float(v[0])) for k, v in out.items()}
-    return out
+    shape = t1.shape
+    res = [_ar2_one(float(a), float(b), float(rate_hz)) for a, b in zip(t1.ravel(), t2.ravel(),
+                                                                         strict=True)]  # fmt: skip
+    z0, wn, zeta, radius, is_real = (np.array(c).reshape(shape) for c in zip(*res, strict=True))
+    return {"theta1": t1, "theta2": t2, "z0": z0, "pole_freq_hz": wn / (2.0 * np.pi),
+            "pole_damping": zeta, "pole_radius": radius,
+            "poles_real": is_real.astype(bool)}  # fmt: skip
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _ar2_one(t1, t2, fs):  # pragma: no cover - compiled
+    """(z0, omega_n [rad/s], zeta, largest |z|, poles real) of one AR(2) (see ar2_features)."""
+    z0 = -t2 / t1 if t1 != 0.0 else math.nan
+    disc = t1 * t1 + 4.0 * t2
+    sq = cmath.sqrt(complex(disc, 0.0))
+    za = 0.5 * (t1 + sq)  # |za| >= |zb| when real; conjugates when complex
+    zb = 0.5 * (t1 - sq)
+    is_real = disc >= 0.0
+    dom = za if abs(za) >= abs(zb) else zb
+    radius = abs(dom)
+    if not is_real:  # complex pair
+        sa = cmath.log(za) * fs
+        wn = abs(sa)
+        zeta = -sa.real / wn
+    else:
+        la = math.log(za.real) * fs if za.real > 0.0 else math.nan
+        lb = math.log(zb.real) * fs if zb.real > 0.0 else math.nan
+        if za.real > 0.0 and zb.real > 0.0 and la * lb > 0.0:  # same side of the unit circle
+            wn = math.sqrt(la * lb)
+            zeta = -(la + lb) / (2.0 * wn)
+        else:  # the dominant pole alone (complex log: a negative pole maps to Nyquist)
+            if dom == 0.0:
+                wn, zeta = math.inf, math.nan
+            else:
+                sd = cmath.log(dom) * fs
+                wn = abs(sd)
+                zeta = -sd.real / wn
+    if not math.isfinite(wn):
+        wn = math.nan
+    if not math.isfinite(zeta):
+        zeta = math.nan
+    return z0, wn, zeta, radius, is_real
 
 
 #: Features of :class:`AR2Window` that are also given as a second moving average.

@@ -125,6 +125,26 @@ def test_interpolation_in_excitation_is_linear_in_log(clf):
     assert d2 == pytest.approx(0.0, abs=1e-20)
 
 
+def test_posterior_between_four_cells_is_scipy_on_the_bilinear_gaussians(clf):
+    # 24 m/s and 2.5 mm: inside the grid on both axes; weights by hand, densities by scipy
+    wv = 0.4
+    we = math.log(2.5e-3 / EXC[0]) / math.log(EXC[1] / EXC[0])
+    cov = (1 - wv) * COV20 + wv * COV30
+    phi = np.array([2.3, 2.95])
+    pdf, d2s = {}, []
+    for c in MEANS:
+        m = MEANS[c]
+        mean = ((1 - we) * ((1 - wv) * m[0, 0] + wv * m[1, 0])
+                + we * ((1 - wv) * m[0, 1] + wv * m[1, 1]))  # fmt: skip
+        pdf[c] = multivariate_normal(mean, cov).pdf(phi)
+        d2s.append(float((phi - mean) @ np.linalg.solve(cov, phi - mean)))
+    post, d2 = clf.posterior(phi, 24.0, math.log(2.5e-3))
+    for c in MEANS:
+        assert post[c] == pytest.approx(pdf[c] / sum(pdf.values()), rel=1e-9)
+    assert d2 == pytest.approx(min(d2s), rel=1e-12)
+    assert 0.05 < post["good"] < 0.95  # a point where both classes matter
+
+
 @pytest.mark.parametrize("V", [19.9, 30.1, 0.0, math.nan])
 def test_speed_outside_the_calibration_is_unknown(clf, V):
     assert clf.classify(feats(MEANS["good"][0, 0]), V) == ("unknown", None, 0.0)
