@@ -23,21 +23,15 @@ the smallest :math:`\mu_0` whose residual is within ``tol`` of the best, a lower
 from __future__ import annotations
 
 from dataclasses import dataclass
-from types import SimpleNamespace
 
+import numba
 import numpy as np
 
-from railgrip.physics.contact import creep_forces
+from railgrip.physics.contact import polach_scalar
 from railgrip.physics.params import DEFAULT_SETUP, PolachParams, VehicleSetup
 
 MU_GRID = np.geomspace(0.01, 0.8, 36)  # [-]
 _TABLE1 = PolachParams(mu0=0.06, B=0.2)  # kA, kS, A of Table 1 (all levels); B of wet/low
-
-
-def _level_grid(grid: np.ndarray) -> SimpleNamespace:
-    """Table 1's kA, kS, A and B = 0.2 s/m with a column of mu0 values (broadcasts)."""
-    t = _TABLE1
-    return SimpleNamespace(kA=t.kA, kS=t.kS, A=t.A, B=t.B, mu0=np.asarray(grid)[:, None])
 
 
 @dataclass(frozen=True)
@@ -48,6 +42,29 @@ class MuFit:
     saturation: float  # [-] residual improvement over the unsaturated (largest mu0) fit
 
 
+@numba.njit(cache=True)
+def _residuals(sx, sy, V, y_d, psi, F, M, grid, Q, A, B, kA, kS, Gab, c11, c22, Kgy, Kgpsi, l,
+               vF, vM, out):  # fmt: skip  # pragma: no cover - compiled
+    """Normalised residual of the predicted force and moment for each mu0 of ``grid``.
+
+    F_pred = 2 Fy - Kgy (y - d), M_pred = -2 l Fx - Kgpsi psi (Polach per sample,
+    :func:`railgrip.physics.contact.polach_scalar`); out[g] = (mean (F_pred - F)^2 / vF +
+    mean (M_pred - M)^2 / vM) / 2.
+    """
+    n = sx.shape[0]
+    for g in range(grid.shape[0]):
+        eF = 0.0
+        eM = 0.0
+        for i in range(n):
+            fx, fy, _ = polach_scalar(sx[i], sy[i], V[i], Q, grid[g], A, B, kA, kS, Gab, c11,
+                                      c22)  # fmt: skip
+            rF = 2.0 * fy - Kgy * y_d[i] - F[i]
+            rM = -2.0 * l * fx - Kgpsi * psi[i] - M[i]
+            eF += rF * rF
+            eM += rM * rM
+        out[g] = (eF / n / vF + eM / n / vM) / 2.0
+
+
 def fit_mu(
     y, y_dot, psi, psi_dot, d, V, F, M,
     setup: VehicleSetup = DEFAULT_SETUP, grid: np.ndarray = MU_GRID, tol: float = 0.02,
@@ -56,18 +73,16 @@ def fit_mu(
     c, p = setup.contact, setup.vehicle
     y, yd, psi, psid, d, F, M = (np.asarray(a, dtype=float) for a in (y, y_dot, psi, psi_dot,
                                                                       d, F, M))  # fmt: skip
-    V = np.broadcast_to(np.asarray(V, dtype=float), y.shape)
+    V = np.ascontiguousarray(np.broadcast_to(np.asarray(V, dtype=float), y.shape))
     sx = -c.conicity * (y - d) / c.r0 - p.l * psid / V
     sy = yd / V - psi
-    # every mu0 of the grid in one call: Table 1's kA, kS, A with mu0 scaled per row
-    # (creep_forces broadcasts mu0; the level's own mu0 is then unused)
-    fx, fy, _ = creep_forces(sx[None, :], sy[None, :], V[None, :], _level_grid(grid), c,
-                             setup.Q)  # fmt: skip
-    F_pred = 2 * fy - c.Kgy * (y - d)
-    M_pred = -2 * p.l * fx - c.Kgpsi * psi
     vF = max(float(np.var(F)), 1e-12)
     vM = max(float(np.var(M)), 1e-12)
-    res = (np.mean((F_pred - F) ** 2, axis=1) / vF + np.mean((M_pred - M) ** 2, axis=1) / vM) / 2
+    t = _TABLE1
+    res = np.empty(len(grid))
+    _residuals(sx, sy, V, y - d, psi, F, M, np.asarray(grid, dtype=float), float(setup.Q),
+               t.A, t.B, t.kA, t.kS, c.G * c.a * c.b, c.c11, c.c22, c.Kgy, c.Kgpsi, p.l,
+               vF, vM, res)  # fmt: skip
     j = int(np.argmin(res))
     within = np.flatnonzero(res <= res[j] + tol)
     return MuFit(float(grid[j]), float(grid[within[0]]), float(res[j]),
