@@ -699,10 +699,12 @@ class AR2Window:
         m = f.shape[0]
         s = f if gap else np.concatenate([self._hist, f])
         if s.shape[0] >= 3:
-            X = np.column_stack([s[1:-1], s[:-2]])
+            X = np.empty((s.shape[0] - 2, 2))
+            X[:, 0] = s[1:-1]
+            X[:, 1] = s[:-2]
             y = s[2:]
-            good = np.isfinite(y) & np.isfinite(X).all(axis=1)
-            if not good.all():
+            if not np.isfinite(s).all():  # rows that would use a non-finite sample go
+                good = np.isfinite(y) & np.isfinite(X).all(axis=1)
                 X, y = X[good], y[good]
             self.lsq.push(X, y)
         self._hist = s[-2:].copy()
@@ -895,19 +897,26 @@ class GreyBoxWindow:
             average), ``theta_F``, ``theta_M``, ``cond_F``, ``cond_M``, ``r2_F``, ``r2_M``,
             ``n_rows``, ``V_mean`` [m/s].
         """
-        cols = [np.asarray(a, dtype=float).ravel() for a in (F, M, y, y_dot, psi, psi_dot, d)]
-        m = cols[0].shape[0]
-        cols = np.broadcast_arrays(*cols, np.asarray(V, dtype=float).ravel())
-        F_, M_, y_, yd_, psi_, psid_, d_, V_ = cols
-        good = np.isfinite(np.stack(cols)).all(axis=0) & (V_ >= self.min_speed)
-        if not good.all():
-            F_, M_, y_, yd_, psi_, psid_, d_, V_ = (c[good] for c in cols)
+        F_ = np.asarray(F, dtype=float).ravel()
+        m = F_.shape[0]
+        S = np.empty((8, m))  # F, M, y, y', psi, psi', d, V
+        for i, a in enumerate((F, M, y, y_dot, psi, psi_dot, d, V)):
+            S[i] = np.asarray(a, dtype=float).ravel()  # a scalar V broadcasts
+        if not (np.isfinite(S).all() and S[7].min() >= self.min_speed):
+            S = S[:, np.isfinite(S).all(axis=0) & (S[7] >= self.min_speed)]
+        F_, M_, y_, yd_, psi_, psid_, d_, V_ = S
         if F_.shape[0]:
             if self.speed_normalised:
                 yd_ = yd_ / V_
                 psid_ = psid_ / V_
-            self.lsq_F.push(np.column_stack([psi_, -yd_]), F_)  # eq. 38
-            self.lsq_M.push(np.column_stack([y_ - d_, psid_]), M_)  # eq. 39
+            XF = np.empty((F_.shape[0], 2))
+            XF[:, 0] = psi_
+            XF[:, 1] = -yd_
+            XM = np.empty((F_.shape[0], 2))
+            XM[:, 0] = y_ - d_
+            XM[:, 1] = psid_
+            self.lsq_F.push(XF, F_)  # eq. 38
+            self.lsq_M.push(XM, M_)  # eq. 39
             self.speed.push_many(V_)
         sF = self.lsq_F.solution()
         sM = self.lsq_M.solution()
