@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from railgrip.physics.contact import polach_scalar
+from railgrip.physics.contact import polach_force, polach_kinematics
 from railgrip.physics.params import DEFAULT_SETUP, PolachParams, VehicleSetup
 
 MU_GRID = np.geomspace(0.01, 0.8, 36)  # [-]
@@ -48,16 +48,20 @@ def _residuals(sx, sy, V, y_d, psi, F, M, grid, Q, A, B, kA, kS, Gab, c11, c22, 
     """Normalised residual of the predicted force and moment for each mu0 of ``grid``.
 
     F_pred = 2 Fy - Kgy (y - d), M_pred = -2 l Fx - Kgpsi psi (Polach per sample,
-    :func:`railgrip.physics.contact.polach_scalar`); out[g] = (mean (F_pred - F)^2 / vF +
+    :func:`railgrip.physics.contact.polach_scalar`, its mu0-independent part once per
+    sample); out[g] = (mean (F_pred - F)^2 / vF +
     mean (M_pred - M)^2 / vM) / 2.
     """
     n = sx.shape[0]
+    kin = np.empty((n, 3))
+    for i in range(n):  # mu0-independent: once per sample
+        kin[i, 0], kin[i, 1], kin[i, 2] = polach_kinematics(sx[i], sy[i], V[i], A, B, c11, c22)
     for g in range(grid.shape[0]):
         eF = 0.0
         eM = 0.0
         for i in range(n):
-            fx, fy, _ = polach_scalar(sx[i], sy[i], V[i], Q, grid[g], A, B, kA, kS, Gab, c11,
-                                      c22)  # fmt: skip
+            fx, fy, _ = polach_force(sx[i], sy[i], kin[i, 0], kin[i, 1], kin[i, 2], Q, grid[g],
+                                     kA, kS, Gab)  # fmt: skip
             rF = 2.0 * fy - Kgy * y_d[i] - F[i]
             rM = -2.0 * l * fx - Kgpsi * psi[i] - M[i]
             eF += rF * rF

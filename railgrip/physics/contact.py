@@ -52,12 +52,32 @@ def polach_scalar(sx, sy, V, Q, mu0, A, B, kA, kS, Gab, c11, c22):
     -------
     (Fx, Fy, mu) : creep forces on the wheel [N] and the friction coefficient [-]
     """
+    s, fac, dirn = polach_kinematics(sx, sy, V, A, B, c11, c22)
+    return polach_force(sx, sy, s, fac, dirn, Q, mu0, kA, kS, Gab)
+
+
+@numba.njit(cache=True, inline="always")
+def polach_kinematics(sx, sy, V, A, B, c11, c22):
+    r"""The part of :func:`polach_scalar` that does not depend on mu0 or the load.
+
+    Returns (s, f, r): creepage magnitude [-], the friction factor
+    :math:`f = (1 - A) e^{-B w} + A` (eq. 11, :math:`\mu = \mu_0 f`) [-] at slip velocity
+    :math:`w = s V` and :math:`r = \sqrt{(c_{11} s_x)^2 + (c_{22} s_y)^2}` [-]. A fit over
+    many mu0 values computes it once per sample (:mod:`railgrip.estimation.mufit`).
+    """
     s = math.sqrt(sx * sx + sy * sy)
     w = s * V
-    mu = mu0 * ((1.0 - A) * math.exp(-B * w) + A)
+    fac = (1.0 - A) * math.exp(-B * w) + A
+    dirn = math.sqrt((c11 * sx) ** 2 + (c22 * sy) ** 2)
+    return s, fac, dirn
+
+
+@numba.njit(cache=True, inline="always")
+def polach_force(sx, sy, s, fac, dirn, Q, mu0, kA, kS, Gab):
+    """(Fx, Fy, mu) of :func:`polach_scalar` from :func:`polach_kinematics`' (s, f, r)."""
+    mu = mu0 * fac
     # eps / s is finite as s -> 0; compute eps_over_s once and keep F / s finite too.
     stiff = 0.25 * math.pi * Gab / (Q * mu)  # eps = stiff * sqrt((c11 sx)^2 + (c22 sy)^2)
-    dirn = math.sqrt((c11 * sx) ** 2 + (c22 * sy) ** 2)
     eps = stiff * dirn
     ka_e = kA * eps
     if s > 1e-300:
