@@ -389,3 +389,18 @@ def test_step_cost(stream):
     dt_pic = (time.perf_counter() - t0) / len(payloads) * 1e6
     print(f"\naggregator per adhesion estimate: {dt:.1f} us (NetworkPicture alone {dt_pic:.1f} us)")
     assert e.published > 100 and dt < 500.0
+
+
+def test_state_file_is_the_compact_json_and_a_failed_write_leaves_the_old_file(tmp_path):
+    from services.statefile import write_json_atomic
+
+    path = tmp_path / "state.json"
+    doc = {"a": [1, 2.5, None, "é"], "b": {"c": 1e-300, "d": True}}
+    write_json_atomic(path, doc)
+    assert path.read_text(encoding="utf-8") == json.dumps(
+        doc, allow_nan=False, separators=(",", ":")
+    )
+    with pytest.raises(ValueError):
+        write_json_atomic(path, {"x": float("nan")})
+    assert json.loads(path.read_text()) == doc  # untouched
+    assert [p.name for p in tmp_path.iterdir()] == ["state.json"]  # no temporary left
