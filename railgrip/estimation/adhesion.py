@@ -116,8 +116,10 @@ class _Ring:
     def push(self, rows: np.ndarray) -> None:
         rows = rows[-self.n :]
         m = rows.shape[0]
-        idx = (self.head + np.arange(m)) % self.n
-        self.buf[idx] = rows
+        if self.head + m <= self.n:
+            self.buf[self.head : self.head + m] = rows
+        else:
+            self.buf[(self.head + np.arange(m)) % self.n] = rows
         self.head = (self.head + m) % self.n
         self.count = min(self.count + m, self.n)
 
@@ -362,10 +364,14 @@ class AdhesionEstimator:
         x_tag = frame.chainage_m + frame.direction * self.reach_m  # front wheelset, tagged
         y = x[:, I_Y]
         t = frame.t0_s + np.arange(frame.n) / frame.rate_hz
-        self._ring.push(np.column_stack([
-            x_tag, y, x[:, I_YD], x[:, I_PSI], x[:, I_PSID], x[:, I_F], x[:, I_M],
-            frame.speed_mps, t,
-        ]))  # fmt: skip
+        rows = np.empty((frame.n, 9))  # the _X ... _T columns
+        rows[:, self._X] = x_tag
+        rows[:, self._Y : self._PSID + 1] = x[:, I_Y : I_PSID + 1]  # y, y', psi, psi'
+        rows[:, self._F] = x[:, I_F]
+        rows[:, self._M] = x[:, I_M]
+        rows[:, self._V] = frame.speed_mps
+        rows[:, self._T] = t
+        self._ring.push(rows)
         ar = self._ar2.push(x[:, I_M], gap=frame.gap)
         self._y2.push_many(y * y)
         if self._fine is not None:
