@@ -42,7 +42,9 @@ Keeping the picture (``--snapshot FILE``)
 -----------------------------------------
 The picture (``NetworkPicture.to_dict``: passes, fused states, alert states, alert log) is
 written as JSON atomically (temporary file, fsync, rename) every ``--snapshot-interval``
-seconds (default 2) when it changed, and on stop; on start it is loaded, so a restarted
+seconds (default 2) if it changed since the last write (so not at all while no estimate
+arrives), and on stop; each write encodes again only the segments changed since the previous
+one (``NetworkPicture.to_json``, the same text). On start it is loaded, so a restarted
 aggregator continues with the same picture (a killed one loses at most the observations of
 the last interval). A snapshot made with other routes or another segment length is refused
 (start with the same options or delete the file). The published ``seq`` streams restart at 0.
@@ -90,7 +92,7 @@ from railgrip.fleet.network import (
 )
 from railgrip.io.keys import PREFIX, adhesion_key, alert_key, network_key, parse_train_key
 from railgrip.io.messages import AdhesionEstimate, Alert, NetworkSegment, decode
-from services.statefile import write_json_atomic
+from services.statefile import write_text_atomic
 
 NAME = "aggregator"
 REPO = Path(__file__).resolve().parents[1]
@@ -260,8 +262,23 @@ def query(state: AggState, request: Any) -> list[tuple[str, NetworkSegment]]:
 
 
 def save_snapshot(state: AggState, path: Path) -> None:
-    write_json_atomic(path, state.picture.to_dict())
+    """Write the picture (``NetworkPicture.to_json``: only the segments changed since the last
+    write are encoded again) atomically: temporary file, fsync, rename."""
+    write_text_atomic(path, state.picture.to_json())
     state.dirty = False
+
+
+def snapshot_tick(path: Path):
+    """The service's tick: save the snapshot to ``path`` if the picture changed since the
+    last write (an estimate folded in, even an "unknown" one: it counts in the stats), else
+    nothing (no file written)."""
+
+    def tick(st: AggState, _now_ns: int):
+        if st.dirty:
+            save_snapshot(st, path)
+        return st, None
+
+    return tick
 
 
 def load_snapshot(path: Path, routes: dict[str, float], segment_m: float) -> NetworkPicture:
@@ -414,7 +431,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         type=_positive,
         default=2.0,
-        help="seconds between two snapshot writes (when the picture changed)",
+        help="seconds between two snapshot writes (only if the picture changed since the last)",
     )
     parser.add_argument(
         "--history",
@@ -472,11 +489,6 @@ def build(args: argparse.Namespace):
         )
         return st
 
-    def tick(st: AggState, _now_ns: int):
-        if args.snapshot is not None and st.dirty:
-            save_snapshot(st, args.snapshot)
-        return st, None
-
     def on_stop(st: AggState, ctx) -> None:
         try:
             if args.snapshot is not None:
@@ -494,7 +506,7 @@ def build(args: argparse.Namespace):
         state=state,
         decoder=decode_estimate,
         queryables={f"{PREFIX}/{opts.fleet}/network/**": query},
-        tick=tick if args.snapshot is not None else None,
+        tick=snapshot_tick(args.snapshot) if args.snapshot is not None else None,
         tick_interval_s=args.snapshot_interval,
         on_start=on_start,
         on_stop=on_stop,

@@ -116,6 +116,7 @@ its confidence the mean confidence of its segments.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass
 
@@ -136,6 +137,8 @@ __all__ = [
 #: adhesion classes an observation or segment can have (railgrip.io.messages.ADHESION_CLASSES)
 CLASSES: tuple[str, ...] = ("good", "low", "vlow", "unknown")
 SNAPSHOT_FORMAT = "railgrip.NetworkPicture/1"
+#: the snapshot's JSON text: compact, no NaN / Infinity (NetworkPicture.to_json)
+_COMPACT = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
 
 #: operators' bands of mu (MODEL.md "Interpretation"): (label, lower bound [-]); the last band
 #: is "0.03 and below"
@@ -369,10 +372,11 @@ class _Pass:
 
 
 class _Seg:
-    """Internal state of one segment: passes, fused estimate, published copy, alert flag."""
+    """Internal state of one segment: passes, fused estimate, published copy, alert flag, and
+    its snapshot entry's JSON text (``enc``; None once the segment changed)."""
 
     __slots__ = ("passes", "n_passes", "trains", "last_update_s", "cls", "mu", "conf",
-                 "pub", "alerting", "alert_t")  # fmt: skip
+                 "pub", "alerting", "alert_t", "enc")  # fmt: skip
 
     def __init__(self):
         self.passes: list[_Pass] = []
@@ -383,6 +387,7 @@ class _Seg:
         self.pub: tuple = ("unknown", None, 0.0, 0, 0)
         self.alerting = False
         self.alert_t: float | None = None
+        self.enc: str | None = None
 
 
 #: The fusion the aggregator and the offline chain run. ``min_bad_confidence`` 0.7 measured
@@ -427,6 +432,8 @@ class NetworkPicture:
         self._nseg = {r: max(1, math.ceil(L / seg - 1e-9)) for r, L in self.routes.items()}
         self._segs: dict[str, list[_Seg | None]] = {r: [None] * n for r, n in self._nseg.items()}
         self._events: list[AlertEvent] = []
+        #: JSON text of the first len(_events_enc) events of _events (to_json)
+        self._events_enc: list[str] = []
         self._pending: list[AlertEvent] = []
         self.stats = {"observations": 0, "informative": 0, "unknown": 0, "off_route": 0}
 
@@ -503,6 +510,7 @@ class NetworkPicture:
             s = segs[k]
             if s is None:
                 s = segs[k] = _Seg()
+            s.enc = None  # it changes below (passes, fusion, alert state)
             p = self._pass_for(s, obs.train, t, mid)
             p.n += 1
             p.A += w
@@ -678,7 +686,9 @@ class NetworkPicture:
         self._pending.append(ev)
         self._events.append(ev)
         if len(self._events) > self.config.max_events:
-            del self._events[: len(self._events) - self.config.max_events]
+            n = len(self._events) - self.config.max_events
+            del self._events[:n]
+            del self._events_enc[:n]
 
     def pop_alerts(self) -> list[AlertEvent]:
         """Alert events since the last call, oldest first (then forgotten here)."""
@@ -752,23 +762,41 @@ class NetworkPicture:
 
     def to_dict(self) -> dict:
         """Everything needed to continue after a restart, JSON-serialisable."""
-        segs = {}
+        doc = self._snapshot_head()
+        doc["segments"] = {
+            r: {str(k): _seg_dict(s) for k, s in enumerate(lst) if s is not None}
+            for r, lst in self._segs.items()
+        }
+        doc["events"] = [e.to_dict() for e in self._events]
+        doc["pending"] = [e.to_dict() for e in self._pending]
+        return doc
+
+    def to_json(self) -> str:
+        """:meth:`to_dict` as compact JSON text: exactly ``json.dumps(self.to_dict(),
+        separators=(",", ":"), allow_nan=False)``, but re-encoding only the segments an
+        observation touched since the last call (each segment keeps its entry's text until
+        then) and only the alert events logged since (events never change)."""
+        enc = _COMPACT.encode
+        routes = []
         for r, lst in self._segs.items():
-            d = {}
+            items = []
             for k, s in enumerate(lst):
                 if s is None:
                     continue
-                d[str(k)] = {
-                    "passes": [p.to_list() for p in s.passes],
-                    "n_passes": s.n_passes,
-                    "trains": list(s.trains),
-                    "last_update_s": s.last_update_s,
-                    "pub": list(s.pub),
-                    "fused": [s.cls, s.mu, s.conf],
-                    "alerting": s.alerting,
-                    "alert_t": s.alert_t,
-                }
-            segs[r] = d
+                if s.enc is None:
+                    s.enc = f'"{k}":' + enc(_seg_dict(s))
+                items.append(s.enc)
+            routes.append(enc(r) + ":{" + ",".join(items) + "}")
+        events = self._events_enc
+        for e in self._events[len(events) :]:
+            events.append(enc(e.to_dict()))
+        pending = ",".join(enc(e.to_dict()) for e in self._pending)
+        head = enc(self._snapshot_head())  # {"format": ..., "stats": {...}}
+        return (f'{head[:-1]},"segments":{{{",".join(routes)}}},'
+                f'"events":[{",".join(events)}],"pending":[{pending}]}}')  # fmt: skip
+
+    def _snapshot_head(self) -> dict:
+        """The snapshot's keys before "segments": format, config, routes, stats."""
         cfg = asdict(self.config)
         if cfg["core_m"] is not None and math.isinf(cfg["core_m"]):
             cfg["core_m"] = "inf"
@@ -777,9 +805,6 @@ class NetworkPicture:
             "config": cfg,
             "routes": dict(self.routes),
             "stats": dict(self.stats),
-            "segments": segs,
-            "events": [e.to_dict() for e in self._events],
-            "pending": [e.to_dict() for e in self._pending],
         }
 
     @classmethod
@@ -818,6 +843,20 @@ class NetworkPicture:
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise ConfigError(f"network picture snapshot is damaged: {exc!r}") from None
         return pic
+
+
+def _seg_dict(s: _Seg) -> dict:
+    """A segment's snapshot entry (NetworkPicture.to_dict "segments")."""
+    return {
+        "passes": [p.to_list() for p in s.passes],
+        "n_passes": s.n_passes,
+        "trains": list(s.trains),
+        "last_update_s": s.last_update_s,
+        "pub": list(s.pub),
+        "fused": [s.cls, s.mu, s.conf],
+        "alerting": s.alerting,
+        "alert_t": s.alert_t,
+    }
 
 
 def _runs(ks: list[int]) -> list[list[int]]:

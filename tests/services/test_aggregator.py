@@ -93,7 +93,7 @@ def direct(stream):
     return pic, out
 
 
-def engine(state=None):
+def engine(state=None, tick=None):
     from railgrip.fleet.network import OPERATIONAL_FUSION
 
     pic = NetworkPicture(dict(ROUTES), 50.0, config=OPERATIONAL_FUSION)
@@ -102,7 +102,7 @@ def engine(state=None):
     e = Engine(
         "aggregator", FLEET, "test", step=aggregator.step, state=state,
         publish=lambda k, p: published.append((k, decode(p))),
-        decoder=aggregator.decode_estimate,
+        decoder=aggregator.decode_estimate, tick=tick,
     )  # fmt: skip
     return e, published
 
@@ -404,3 +404,34 @@ def test_state_file_is_the_compact_json_and_a_failed_write_leaves_the_old_file(t
         write_json_atomic(path, {"x": float("nan")})
     assert json.loads(path.read_text()) == doc  # untouched
     assert [p.name for p in tmp_path.iterdir()] == ["state.json"]  # no temporary left
+
+
+def test_the_tick_writes_the_snapshot_only_after_a_change(stream, tmp_path):
+    snap = tmp_path / "picture.json"
+    e, _ = engine(tick=aggregator.snapshot_tick(snap))
+    e.tick()
+    assert not snap.exists()  # nothing observed yet: nothing written
+
+    def written():
+        st = snap.stat()
+        return st.st_ino, st.st_mtime_ns
+
+    feed(e, stream[:300])
+    e.tick()
+    first = written()
+    assert snap.read_text() == json.dumps(
+        e.state.picture.to_dict(), separators=(",", ":"), allow_nan=False
+    )
+    e.tick()
+    assert written() == first  # unchanged picture: not rewritten
+    lost = AdhesionEstimate(**{**_fields(stream[300]), "train": "U", "seq": 0, "route": "r7"})
+    e.feed(adhesion_key(FLEET, "U"), encode(lost))
+    assert e.rejected == {"unknown_route": 1}
+    e.tick()
+    assert written() == first  # a rejected estimate leaves the picture, and the file, alone
+    feed(e, stream[300:301])
+    e.tick()
+    assert written() != first
+    pic, _ = direct(stream[:301])
+    assert json.loads(snap.read_text()) == pic.to_dict()
+    assert [p.name for p in tmp_path.iterdir()] == ["picture.json"]  # no temporary left

@@ -454,6 +454,41 @@ def test_snapshot_of_whole_window_config_and_bad_snapshots():
         NetworkPicture.from_dict(damaged)
 
 
+def test_to_json_is_the_snapshot_text_while_the_picture_changes():
+    """to_json re-encodes only what changed, and is json.dumps(to_dict()) at every point:
+    while segments change, alerts are logged and the log is trimmed, after unknown
+    observations (only stats change), and after a restore."""
+    sc = clearing_scenario()
+    obs = fleet_stream(sc, flip=0.05, seed=5)
+    odd = 'x/"\u00e9'  # a route id JSON escapes, never observed: an empty entry
+    pic = NetworkPicture({"r": 3000.0, odd: 500.0}, max_events=3)
+
+    def text(p):
+        return json.dumps(p.to_dict(), separators=(",", ":"), allow_nan=False)
+
+    assert pic.to_json() == text(pic)
+    emitted = 0
+    for i, o in enumerate(obs):
+        pic.observe(o)
+        if i % 97 == 0:
+            assert pic.to_json() == text(pic)
+        if i % 500 == 0:
+            emitted += len(pic.pop_alerts())
+    assert pic.to_json() == text(pic)
+    emitted += len(pic.pop_alerts())
+    assert emitted >= 8 and len(pic.alerts()) == 3  # the log was trimmed
+    assert pic.to_json() == text(pic)
+    assert pic.to_json() == text(pic)  # unchanged: the same text again
+    pic.observe(Observation("u", "r", 100.0, 200.0, 999.0, "unknown", None, 0.0))
+    assert pic.to_json() == text(pic) and '"unknown":1' in pic.to_json()
+    twin = NetworkPicture.from_dict(json.loads(pic.to_json()))
+    assert twin.to_json() == pic.to_json()
+    for o in obs[:200]:  # both continue identically (the old times: passes of their own)
+        twin.observe(o)
+        pic.observe(o)
+    assert twin.to_json() == pic.to_json() == text(pic)
+
+
 # --------------------------------------------------------------------------------------
 # cost
 # --------------------------------------------------------------------------------------
