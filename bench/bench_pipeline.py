@@ -34,7 +34,8 @@ load, measured) and holds up every estimate queued behind it (a ~200 ms burst at
 N is kept in real time with no loss when, in that trial:
 
 - every sensor frame gave exactly one creep estimate (by ``sensor_seq``, per train), and
-  every creep estimate after a train's first adhesion estimate gave one adhesion estimate;
+  every ``REPORT_STEP``-th creep estimate from a train's first adhesion estimate on gave
+  one adhesion estimate (lsq answers every ``chain.REPORT_EVERY_S``, 0.5 s);
 - no service rejected anything (``dropped_queue_full`` included) or saw a sequence gap;
 - the pipeline kept up: the median adhesion latency over the last ``TAIL_S`` of the replay
   is under ``TAIL_MEDIAN_MS`` (a backlog growing at even 0.5 % of real time would be
@@ -94,6 +95,8 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from railgrip.estimation.chain import REPORT_EVERY_S  # noqa: E402
+
 FLEET = "bench"
 DURATION_S = 30.0  # [s] scenario length: every train runs (almost) all of it
 RATE_HZ = 100.0  # [Hz] sensor rate; frames of 10 samples
@@ -108,9 +111,12 @@ DRAIN_S = 5.0  # [s]
 ABORT_LAG_MS = 3000.0  # [ms]
 BUDGET_S = 240.0  # [s] of trials in the search
 OFFLINE_TRAINS = 10
-#: each train's first adhesion estimates left out of the adhesion latencies (start-up: the
-#: trains' windows fill together, and lsq's first friction fit loads a numba kernel)
-FIRST_SKIPPED = 10
+#: creep estimates (10-sample frames) per adhesion estimate (chain.REPORT_EVERY_S)
+REPORT_STEP = round(REPORT_EVERY_S * RATE_HZ / 10)
+#: each train's first adhesion estimates (its first second of them) left out of the adhesion
+#: latencies (start-up: the trains' windows fill together, and lsq's first friction fit
+#: loads a numba kernel)
+FIRST_SKIPPED = round(1.0 / REPORT_EVERY_S)
 STEADY_FROM_S = 8.0  # [s] into the replay: every train's 5 s lsq window has filled
 
 
@@ -439,8 +445,10 @@ def _judge(fleet: Fleet, n: int, got, rows, polls, reasons: list[str], aborted: 
         if not a:
             missing_adh += 0 if aborted else 1
             continue
-        first = a[0][1]
-        want = {o for o in creep_seen[t].values() if o >= first}
+        # one adhesion estimate every REPORT_STEP creep estimates from the first one
+        origins_t = sorted(creep_seen[t].values())
+        i0 = origins_t.index(a[0][1]) if a[0][1] in origins_t else 0
+        want = set(origins_t[i0::REPORT_STEP])
         have = {o for _s, o, _ms in a}
         missing_adh += 0 if aborted else len(want - have)
         stage += [ms - lat_c[(t, o)] for _s, o, ms in a[FIRST_SKIPPED:] if (t, o) in lat_c]

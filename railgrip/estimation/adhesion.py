@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -84,6 +84,27 @@ class EstimatorConfig:
     friction_window_s: float = 5.0
     refine_search_m: float = 4.0  # [m] fine registration half-width
     min_window_fill: float = 1.0  # fraction of the window needed before answering
+    # [s] interval between two answers; 0 answers every frame. The windows are updated with
+    # every frame either way, so an answer is the same whatever the interval: a longer one
+    # only leaves out answers (the streaming chain uses chain.REPORT_EVERY_S).
+    report_every_s: float = 0.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.type == "bool":
+                continue
+            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+            positive = f.name not in ("sync_lag_s", "report_every_s")
+            if not ok or (v <= 0 if positive else v < 0):
+                raise ParameterError(
+                    f"EstimatorConfig.{f.name} must be a finite number "
+                    f"{'> 0' if positive else '>= 0'}, got {v!r}"
+                )
+        if self.min_window_fill > 1:
+            raise ParameterError(
+                f"EstimatorConfig.min_window_fill is a fraction <= 1, got {self.min_window_fill!r}"
+            )
 
 
 DEFAULT_CONFIG = EstimatorConfig()
@@ -235,6 +256,8 @@ class AdhesionEstimator:
         self._y2 = MovingAverage(w)
         self._ring = _Ring(w, 9)
         self._refine_n = max(1, round(c.refine_every_s * rate))
+        self._report_n = round(c.report_every_s * rate)
+        self._since_report = self._report_n  # the first answer as soon as there is one
         self._since_refine = 0
         self._fit_gain: float | None = None
         self._mu = None
@@ -402,6 +425,10 @@ class AdhesionEstimator:
                                        x[:, I_PSID], d, frame.speed_mps)  # fmt: skip
         if ar is None and grey is None:
             return None
+        self._since_report += frame.n
+        if self._since_report < self._report_n:
+            return None
+        self._since_report = 0
         last = self._ring.count
         if self._mu is not None and self.classifier is not None:  # what the class rests on
             last = max(10, round(self.config.friction_window_s * self._rate))

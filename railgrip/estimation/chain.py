@@ -11,11 +11,13 @@ was calibrated is what runs.
   with its R = 1e-8 is for noise-free data). Measured on the 12 paper cases at 100 Hz:
   R^2 of M_FF 0.987-0.998 and of F_FF 0.946-0.990 with 1e10, against 0.54-0.91 / <0.7 with
   the paper's Q at this noise (docs/NOTES.md).
-* Post-processing: 5 s windows, 2 s averages (section 5), synchronisation on.
+* Post-processing: 5 s windows, 2 s averages (section 5), synchronisation on, an answer
+  every ``REPORT_EVERY_S``.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
@@ -27,7 +29,13 @@ from railgrip.physics.sensors import SensorNoise
 
 OPERATIONAL_NOISE = SensorNoise.realistic()
 Q_FORCE = 1e10  # [N^2/s, (N m)^2/s] force-state intensity for the operational filter
-ESTIMATOR_CONFIG = EstimatorConfig()
+# [s] interval between two adhesion estimates of a train in the streaming chain (lsq
+# service, fleet offline chain). The 5 s window advances 10 % between two answers; every
+# frame still updates the windows, so the answers are those an every-frame estimator gives
+# at the same frames (the calibration uses every frame). Five times fewer messages for the
+# lsq encoder, the router and the aggregator than one answer per 10-sample frame.
+REPORT_EVERY_S = 0.5
+ESTIMATOR_CONFIG = EstimatorConfig(report_every_s=REPORT_EVERY_S)
 # Posterior a window's class needs (else unknown). Measured on scenarios/autumn.toml
 # (offline chain): 0.90 -> 2 false alarms (8.2 per 1000 train-km), 0.97 -> 1 (4.1), 0.99 -> 1;
 # demo.toml unchanged (0); recall 1.0 throughout.
@@ -45,9 +53,16 @@ def operational_filter(rate_hz: float = 100.0) -> SteadyStateKBF:
     return design_filter(DEFAULT_SETUP, operational_tuning(rate_hz), rate_hz)
 
 
-def make_estimator(classifier=None, track: TrackLookup | None = None) -> AdhesionEstimator:
-    """A fresh per-train post-processor with the operational configuration."""
-    return AdhesionEstimator(classifier, track, ESTIMATOR_CONFIG, DEFAULT_SETUP)
+def make_estimator(
+    classifier=None, track: TrackLookup | None = None, *, every_frame: bool = False
+) -> AdhesionEstimator:
+    """A fresh per-train post-processor with the operational configuration.
+
+    ``every_frame`` answers every frame instead of every ``REPORT_EVERY_S`` (calibration
+    and accuracy statistics, which want every window; the answers are otherwise the same).
+    """
+    config = replace(ESTIMATOR_CONFIG, report_every_s=0.0) if every_frame else ESTIMATOR_CONFIG
+    return AdhesionEstimator(classifier, track, config, DEFAULT_SETUP)
 
 
 def load_classifier(feature_set: str = "with_track"):

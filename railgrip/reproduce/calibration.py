@@ -79,7 +79,7 @@ def process(
         def look(route, x, tr=tr):
             return tr.d_at(x)
 
-        est = make_estimator(classifier, look if track else None)
+        est = make_estimator(classifier, look if track else None, every_frame=True)
         _, x_tag, v_tag = Odometry(offsets[i], scale_error).tag(
             r.result.s_m[0], c.speed_mps, X_START_M, 1
         )

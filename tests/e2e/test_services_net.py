@@ -193,23 +193,23 @@ def test_replay_kbf_lsq_aggregator_place_the_low_stretch_and_keep_the_picture(
     files = [str(run_dir / f"{t}.mcap") for t in TRAINS]
     rep = spawn.railgrip("replay", zenoh_router, *files, "--fast", "--fleet", fleet, tag="rep")
     assert rep.popen.wait(60) == 0, rep.stderr
-    wait_until(lambda: len(adhesion) >= 500, 30, "500 adhesion estimates")
-    wait_until(lambda: stats(bus, fleet, "aggregator", "a1").received >= 500, 10, "aggregated")
+    wait_until(lambda: len(adhesion) >= 100, 30, "100 adhesion estimates")
+    wait_until(lambda: stats(bus, fleet, "aggregator", "a1").received >= 100, 10, "aggregated")
     t_done = time.monotonic()
 
     # the estimates equal the library on the same recording, in order, without a gap
     for train in ("T1", "T2"):
         got = adhesion.messages(adhesion_key(fleet, train))
         ref = offline(creep_of(run_dir, train, fleet), run_dir)
-        assert len(got) == len(ref) == 250
-        assert [m.seq for m in got] == list(range(250))
+        assert len(got) == len(ref) == 50  # every 5th frame (0.5 s) once the window is full
+        assert [m.seq for m in got] == list(range(50))
         for m, r in zip(got, ref, strict=True):
             assert_same(m, r, tol=1e-9)
     t1 = adhesion.messages(adhesion_key(fleet, "T1"))
-    assert {m.adhesion_class for m in t1[-50:]} == {"vlow"}
-    assert all(abs(m.features["sync_offset_m"] - TRAINS["T1"][3]) < 1.0 for m in t1[-50:])
+    assert {m.adhesion_class for m in t1[-10:]} == {"vlow"}
+    assert all(abs(m.features["sync_offset_m"] - TRAINS["T1"][3]) < 1.0 for m in t1[-10:])
     t2 = adhesion.messages(adhesion_key(fleet, "T2"))
-    assert {m.adhesion_class for m in t2[-50:]} == {"good"}
+    assert {m.adhesion_class for m in t2[-10:]} == {"good"}
     for name, inst in (("kbf", "k1"), ("lsq", "l1"), ("aggregator", "a1")):
         st = stats(bus, fleet, name, inst)
         assert st.gaps == 0 and st.rejected == {}, (name, st)
@@ -282,7 +282,7 @@ def test_lsq_killed_and_restarted_resumes_synchronised_within_5_s_of_data(
     pub = publisher(bus, key)
     for m in creep[:150]:
         pub.put(encode(m))
-    wait_until(lambda: len(adhesion) == 100, 20, "100 estimates before the kill")
+    wait_until(lambda: len(adhesion) == 20, 20, "20 estimates before the kill")
 
     # the state the tick writes once the 150 frames are processed (what the library holds)
     est = chain.make_estimator(chain.load_classifier(), lookup(run_dir))
@@ -311,15 +311,15 @@ def test_lsq_killed_and_restarted_resumes_synchronised_within_5_s_of_data(
     for m in creep[160:]:  # 150..159 were lost while lsq was down
         pub.put(encode(m))
     ref = offline(creep[160:], run_dir, rows[0]["sync"])  # the library, from the same state
-    wait_until(lambda: len(adhesion) == 100 + len(ref), 20, "the estimates after the restart")
-    after = adhesion.messages()[100:]
+    wait_until(lambda: len(adhesion) == 20 + len(ref), 20, "the estimates after the restart")
+    after = adhesion.messages()[20:]
     assert after[0].seq == 0
     dt = (after[0].t_ns - creep[160].t0_ns) / 1e9
     assert dt <= 5.0  # the first window after the restart, already synchronised:
     assert after[0].adhesion_class == "vlow" and after[0].confidence > 0.9
     assert abs(after[0].features["sync_offset_m"] - TRAINS["T1"][3]) < 1.0
     # and exactly the library restarted from the same state
-    assert len(ref) == len(after) == 91  # every frame from the 50th on
+    assert len(ref) == len(after) == 19  # every 5th frame from the 50th on
     for m, r in zip(after, ref, strict=True):
         assert_same(m, r, tol=1e-9)
     st = stats(bus, fleet, "lsq", "l1")
@@ -357,11 +357,12 @@ def test_bad_input_is_counted_by_reason_in_lsq_and_aggregator_and_later_input_pr
     cpub.put(encode(creep[30]))  # out of order
     for m in creep[60:100] + creep[103:]:  # a gap of 3
         cpub.put(encode(m))
-    # one estimate per good frame from the 50th on (the 5 s window), the gap included
-    wait_until(lambda: len(adhesion) == 50 + 197, 20, "the estimates of the good frames")
-    wait_until(lambda: stats(bus, fleet, "aggregator", "a1").received == 247, 10, "aggregated")
+    # one estimate every 5th good frame from the 50th on (the 5 s window; 247 frames from
+    # there, the gap included)
+    wait_until(lambda: len(adhesion) == 50, 20, "the estimates of the good frames")
+    wait_until(lambda: stats(bus, fleet, "aggregator", "a1").received == 50, 10, "aggregated")
     got = adhesion.messages()
-    assert [m.seq for m in got] == list(range(247))
+    assert [m.seq for m in got] == list(range(50))
     assert got[-1].adhesion_class == "good"
     # the aggregator: bad payloads directly on an adhesion key, then good ones
     est = got[-1]
@@ -372,7 +373,7 @@ def test_bad_input_is_counted_by_reason_in_lsq_and_aggregator_and_later_input_pr
     apub.put(b"\x93not a map")
     apub.put(encode(dataclasses.replace(x[1], route="nowhere")))  # unknown route
     apub.put(encode(x[3]))  # a gap of 1: seq 2 never came
-    wait_until(lambda: stats(bus, fleet, "aggregator", "a1").received == 252, 10, "bad ones")
+    wait_until(lambda: stats(bus, fleet, "aggregator", "a1").received == 55, 10, "bad ones")
     lsq_st = stats(bus, fleet, "lsq", "l1")
     assert lsq_st.rejected == {
         "malformed": 1, "schema_version": 1, "missing_field": 1, "non_finite": 1,

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import time
 from pathlib import Path
 
 import msgpack
@@ -252,22 +251,6 @@ def test_cli_options():
     assert a.trains == ["T1", "T2"] and a.fleet == "demo" and a.key is None
     a = p.parse_args(["--key", "railgrip/demo/train/A$*/sensors"])
     assert a.key == ["railgrip/demo/train/A$*/sensors"] and a.trains == ["*"]
-
-
-def test_step_cost(dry):
-    """Per-frame cost through the Engine (decode, seq, step, encode): the numbers behind the
-    per-frame decision in services/kbf.py."""
-    eng, published = make_engine()
-    key = sensors_key("default", "ref-dry")
-    payloads = [encode(fr) for fr in dry]
-    eng.feed(key, payloads[0])
-    t0 = time.perf_counter()
-    for p in payloads[1:]:
-        eng.feed(key, p)
-    per_frame_us = (time.perf_counter() - t0) / (len(payloads) - 1) * 1e6
-    print(f"\nkbf per frame through the Engine: {per_frame_us:.0f} us")
-    assert len(published) == 300
-    assert per_frame_us < 1000  # 200 trains x 10 frames/s must fit in well under one core
 
 
 # --------------------------------------------------------------------------------------

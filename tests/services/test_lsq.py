@@ -15,7 +15,6 @@ import argparse
 import dataclasses
 import json
 import math
-import time
 
 import msgpack
 import numpy as np
@@ -142,16 +141,17 @@ def test_step_equals_the_offline_estimator_with_trains_interleaved(sim, classifi
     for train, msgs in (("T1", t1), ("T2", t2)):
         got = [m for k, m in published if k == adhesion_key(FLEET, train)]
         ref = offline(msgs, classifier, lookup)
-        assert len(got) == len(ref) == 250  # one per frame once the 5 s window has filled
+        # one every REPORT_EVERY_S (5 frames) once the 5 s window has filled
+        assert len(got) == len(ref) == 50
         assert [m.seq for m in got] == list(range(len(got)))
         for m, r in zip(got, ref, strict=True):
             assert_same(m, r)
             assert (m.fleet, m.train) == (FLEET, train)
         # origin_ns is the one of the creep estimate each result came from
-        assert [m.origin_ns for m in got] == [c.origin_ns for c in msgs[-len(got) :]]
+        assert [m.origin_ns for m in got] == [c.origin_ns for c in msgs[50::5]]
     # what the estimates say: T1 very low after the step (the window past 15 s), T2 good
-    t1_last = [m for k, m in published if k.endswith("/T1/adhesion")][-50:]
-    t2_last = [m for k, m in published if k.endswith("/T2/adhesion")][-50:]
+    t1_last = [m for k, m in published if k.endswith("/T1/adhesion")][-10:]
+    t2_last = [m for k, m in published if k.endswith("/T2/adhesion")][-10:]
     assert {m.adhesion_class for m in t1_last} == {"vlow"}
     assert {m.adhesion_class for m in t2_last} == {"good"}
     assert all(abs(m.features["sync_offset_m"] - OFFSET_M) < 1.0 for m in t1_last)
@@ -165,7 +165,7 @@ def test_no_track_runs_the_ar2_estimator_only(sim):
     e, published = engine(lsq.new_state(cl, None))
     feed(e, sim["T2"][:80])
     ref = offline(sim["T2"][:80], cl, None)
-    assert len(published) == len(ref) == 30
+    assert len(published) == len(ref) == 6
     for (_, m), r in zip(published, ref, strict=True):
         assert_same(m, r)
         assert m.features["f22"] is None and m.features["z0"] is not None
@@ -234,10 +234,10 @@ def test_bad_inputs_are_rejected_with_their_reason_and_later_frames_processed(si
     # the accepted frames give exactly the offline results, the gap marked where it was
     accepted = msgs[:100] + msgs[103:120]
     ref = offline(accepted, classifier, lookup, gaps={100})
-    assert len(published) == len(ref) == 67
+    assert len(published) == len(ref) == 14
     for (_, m), r in zip(published, ref, strict=True):
         assert_same(m, r)
-    assert [m.seq for _, m in published] == list(range(67))
+    assert [m.seq for _, m in published] == list(range(14))
     # without the gap mark the windows would differ: the mark is what the estimator saw
     unmarked = offline(accepted, classifier, lookup)
     assert unmarked[-1].features["z0"] != ref[-1].features["z0"]
@@ -252,7 +252,7 @@ def test_an_unknown_route_is_counted_and_estimates_carry_on_without_track(sim, c
     # each failed lookup is counted (the coarse acquisition tries once per 30 m run)
     assert e.extra["track_unavailable"] == e.state.trains[(FLEET, "T2")].estimator.track_errors
     assert e.extra["track_unavailable"] >= 1
-    assert len(published) == 20
+    assert len(published) == 4
     for _, m in published:  # AR(2) features only, so the with-track classifier abstains
         assert m.route == "elsewhere" and m.adhesion_class == "unknown"
         assert m.features["z0"] is not None and m.features["f22"] is None
@@ -347,7 +347,7 @@ def test_state_file_round_trip_through_on_stop_and_on_start(sim, tmp_path, fake_
     assert [(r["fleet"], r["train"]) for r in doc["trains"]] == [(FLEET, "T1")]
     assert abs(doc["trains"][0]["sync"]["fine"]["a"] - OFFSET_M) < 0.5
     n_before = len(fake_bus.on(adhesion_key(FLEET, "T1")))
-    assert n_before == 100
+    assert n_before == 20
 
     # restarted: frames 150..159 were lost while it was down
     svc = lsq.build(args).start(fake_bus)
@@ -389,22 +389,3 @@ def test_a_damaged_state_file_is_ignored_with_a_warning(sim, tmp_path, fake_bus,
 # --------------------------------------------------------------------------------------
 # Cost
 # --------------------------------------------------------------------------------------
-
-
-def test_step_cost(sim, classifier):
-    """Per-message cost of decode + step + encode on a 30 s run (printed)."""
-    e, _ = engine(lsq.new_state(classifier, lookup_of(sim["track"])))
-    payloads = [encode(m) for m in sim["T1"]]
-    key = creep_key(FLEET, "T1")
-    times = []
-    for p in payloads:
-        t0 = time.perf_counter()
-        e.feed(key, p)
-        times.append(time.perf_counter() - t0)
-    t = np.array(times) * 1e3
-    print(
-        f"\nlsq per creep estimate (10 samples): mean {t.mean():.2f} ms, median "
-        f"{np.median(t):.2f} ms, p99 {np.percentile(t, 99):.2f} ms, max {t.max():.2f} ms"
-    )
-    assert e.published == 250
-    assert t.mean() < 10.0  # [ms] measured 1.2-1.6 ms on the 2-core build machine

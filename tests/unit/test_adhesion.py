@@ -13,7 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from railgrip.errors import TrackError
+from railgrip.errors import ParameterError, TrackError
+from railgrip.estimation import chain
 from railgrip.estimation.adhesion import (
     I_F,
     I_M,
@@ -23,6 +24,7 @@ from railgrip.estimation.adhesion import (
     I_YD,
     AdhesionEstimator,
     CreepFrame,
+    EstimatorConfig,
     _FineTracker,
 )
 from railgrip.estimation.chain import (
@@ -45,7 +47,7 @@ DURATION_S = 20.0
 V = 20.0  # [m/s]
 OFFSET_M = 12.3  # [m] odometry offset applied to the tags
 REACH_M = DEFAULT_SETUP.vehicle.c + DEFAULT_SETUP.vehicle.L  # [m] body centre to FF
-NO_SYNC = dataclasses.replace(ESTIMATOR_CONFIG, sync=False)
+NO_SYNC = dataclasses.replace(ESTIMATOR_CONFIG, sync=False, report_every_s=0.0)
 #: features computed from the last window alone and independent of d's registration
 WINDOW_FEATURES = ("z0", "pole_freq_hz", "pole_damping", "f22", "r2_F", "excitation_m")
 TRACK_FEATURES = ("f11", "f22", "f11_avg", "f22_avg", "r2_F", "r2_M", "sync_offset_m",
@@ -116,7 +118,7 @@ def offsets(results, t_from=0.0):
 
 def test_sync_converges_to_the_odometry_offset(forward):
     # Measured: locked at 6.99 s; from 12 s on, |offset - 12.3| <= 0.019 m.
-    est = make_estimator(None, forward.lookup)
+    est = make_estimator(None, forward.lookup, every_frame=True)
     res = stream(forward, est)
     assert est.synchronised and est.track_errors == 0
     first = next(o.t_s for o in res if o.features["sync_offset_m"] is not None)
@@ -137,7 +139,7 @@ def test_sync_converges_to_the_odometry_offset(forward):
 def test_sync_follows_offset_and_scale_error(forward):
     # 5 m offset and a 1 % scale error (issue 4's sync study): the true offset grows by
     # 1 cm per metre run. Measured: from 12 s on within 0.073 m of it.
-    est = make_estimator(None, forward.lookup)
+    est = make_estimator(None, forward.lookup, every_frame=True)
     res = stream(forward, est, offset_m=5.0, scale_error=0.01)
     late = [o for o in res if o.t_s >= 12.0]
     truth = np.array([5.0 + 0.01 * forward.s_m[round(o.t_s * 100)] for o in late])
@@ -173,7 +175,7 @@ def test_reverse_journey_fine_registration_without_the_lag_bias(reverse):
 def test_reverse_journey_synchronises(reverse):
     # Failed before fc83176 (coarse bias applied with the wrong sign for direction -1: the
     # train never locked). Measured now: within 0.012 m of 12.3 m from 12 s on.
-    est = make_estimator(None, reverse.lookup)
+    est = make_estimator(None, reverse.lookup, every_frame=True)
     res = stream(reverse, est)
     assert est.synchronised
     np.testing.assert_allclose(offsets(res, 12.0), OFFSET_M, atol=0.1)
@@ -193,7 +195,7 @@ def test_sync_residual_by_adhesion_level(level, atol_m):
     case = Case("full", level)
     r = run_cases([case], duration_s=DURATION_S, noise=OPERATIONAL_NOISE)[0]
     run = Run(_kbf(r.measured), r.result.s_m[0], X_START_M, 1, case_track(case, DURATION_S))
-    est = make_estimator(None, run.lookup)
+    est = make_estimator(None, run.lookup, every_frame=True)
     err = np.abs(offsets(stream(run, est, offset_m=7.0), 15.0) - 7.0)
     assert est.synchronised
     assert np.all(err <= atol_m), err.max()
@@ -211,8 +213,8 @@ def test_window_features_do_not_depend_on_the_frame_size(forward, frame):
     on the same sample. Features that depend on when things were computed are not: f11 (d
     is looked up with the sync state of each frame's time), the 2 s averages (one value
     held per frame) and the friction fit (run every >= 100 samples at a frame's end)."""
-    ref = stream(forward, make_estimator(None, forward.lookup), frame=10)[-1]
-    got = stream(forward, make_estimator(None, forward.lookup), frame=frame)[-1]
+    ref = stream(forward, make_estimator(None, forward.lookup, every_frame=True), frame=10)[-1]
+    got = stream(forward, make_estimator(None, forward.lookup, every_frame=True), frame=frame)[-1]
     assert got.t_s == pytest.approx(ref.t_s, abs=1e-9)
     assert ref.t_s == pytest.approx(DURATION_S - 0.01, abs=1e-9)
     for k in WINDOW_FEATURES:
@@ -222,6 +224,29 @@ def test_window_features_do_not_depend_on_the_frame_size(forward, frame):
         assert got.features[k] == pytest.approx(ref.features[k], rel=0.02), k
     assert got.features["f11"] == pytest.approx(ref.features["f11"], rel=0.005)
     assert got.features["sync_offset_m"] == pytest.approx(ref.features["sync_offset_m"], abs=0.02)
+
+
+def test_answers_every_report_interval_are_the_every_frame_answers_at_those_frames(forward):
+    every = stream(forward, make_estimator(None, forward.lookup, every_frame=True))
+    sparse = stream(forward, make_estimator(None, forward.lookup))  # REPORT_EVERY_S
+    step = round(chain.REPORT_EVERY_S * 100) // 10  # frames of 10 samples between answers
+    assert step == 5
+    assert len(sparse) == (len(every) + step - 1) // step  # the first answer, then every 5th
+    for got, ref in zip(sparse, every[::step], strict=True):
+        assert got.t_s == ref.t_s
+        assert (got.adhesion_class, got.from_m, got.to_m) == (
+            ref.adhesion_class, ref.from_m, ref.to_m)  # fmt: skip
+        assert got.features == ref.features
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("window_s", 0.0), ("report_every_s", -0.5), ("refine_every_s", math.nan),
+     ("min_window_fill", 1.5), ("sync_window_m", "150")],
+)  # fmt: skip
+def test_config_refuses_bad_values(field, value):
+    with pytest.raises(ParameterError, match=field):
+        EstimatorConfig(**{field: value})
 
 
 @pytest.mark.parametrize("frame", [5, 17])
@@ -238,14 +263,14 @@ def test_with_trusted_tags_the_grey_box_is_frame_invariant_too(forward, frame):
 def test_results_start_when_the_window_is_full(forward):
     # 500 AR rows need 502 samples: with 10-sample frames the first answer ends at 5.09 s,
     # then one per frame: (2000 - 510) / 10 + 1 = 150.
-    res = stream(forward, make_estimator(None, forward.lookup))
+    res = stream(forward, make_estimator(None, forward.lookup, every_frame=True))
     assert len(res) == 150
     assert res[0].t_s == pytest.approx(5.09)
     np.testing.assert_allclose(np.diff([o.t_s for o in res]), 0.1, atol=1e-9)
 
 
 def test_reset_refills_the_windows(forward):
-    est = make_estimator(None, None)
+    est = make_estimator(None, None, every_frame=True)
     stream(forward, est)
     est.reset()
     _, x_tag, v_tag = forward.tags()
@@ -262,7 +287,7 @@ def test_dry_features_are_physical(forward):
     # Issue 4 item 3: f22 positive in dry conditions, around 6e6 N with the defaults; the
     # small-creep slope 0.7 G a b c22 = 6.25e6 N (eq. 12). Measured 6.68e6 N at 20 s.
     c = DEFAULT_SETUP.contact
-    f = stream(forward, make_estimator(None, forward.lookup))[-1].features
+    f = stream(forward, make_estimator(None, forward.lookup, every_frame=True))[-1].features
     assert f["f22"] == pytest.approx(0.7 * c.f22_kalker, rel=0.15)
     assert f["f11"] == pytest.approx(0.7 * c.f11_kalker, rel=0.15)  # measured 7.41e6 N
     assert f["moment_fit"] > 0.95  # measured 0.996
@@ -274,7 +299,7 @@ def test_dry_features_are_physical(forward):
 
 
 def test_without_a_track_only_ar2_features(forward):
-    est = make_estimator(None, None)
+    est = make_estimator(None, None, every_frame=True)
     res = stream(forward, est)
     assert len(res) == 150
     for o in res:
@@ -296,7 +321,7 @@ def test_track_error_is_counted_not_raised(forward):
             raise TrackError(f"no track beyond 360 m ({x.max():.1f} m asked)")
         return forward.track.d_at(x)
 
-    est = make_estimator(None, partial)
+    est = make_estimator(None, partial, every_frame=True)
     res = stream(forward, est)
     assert len(res) == 150  # every window still answered
     assert est.track_errors >= 40  # the last ~5 s of frames
@@ -311,7 +336,7 @@ def test_track_that_never_answers_leaves_the_ar2_features(forward):
     def nothing(route, x):
         raise TrackError("route unknown to the track store")
 
-    est = make_estimator(None, nothing)
+    est = make_estimator(None, nothing, every_frame=True)
     res = stream(forward, est)
     assert est.track_errors > 0 and not est.synchronised
     assert len(res) == 150
@@ -323,7 +348,7 @@ def test_other_lookup_errors_propagate(forward):
         raise KeyError(route)
 
     with pytest.raises(KeyError):
-        stream(forward, make_estimator(None, broken))
+        stream(forward, make_estimator(None, broken, every_frame=True))
 
 
 def test_friction_fit_with_trusted_tags(forward):
@@ -394,6 +419,8 @@ def test_chain_pieces_are_the_operational_ones():
     assert operational_filter(100.0) is f  # one design per rate, cached
     est = make_estimator()
     assert est.config is ESTIMATOR_CONFIG and est.setup is DEFAULT_SETUP
+    assert est.config.report_every_s == chain.REPORT_EVERY_S
+    assert make_estimator(every_frame=True).config.report_every_s == 0.0
     assert est.track is None and est.classifier is None
     # warm start: the 14 kinematic states at the first measurement, the forces at zero (ZOH)
     y = np.arange(1.0, 15.0) * 1e-4

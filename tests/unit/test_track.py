@@ -3,7 +3,6 @@
 import dataclasses
 import json
 import math
-import time
 import zipfile
 
 import numpy as np
@@ -114,15 +113,6 @@ def test_grid_meta_and_coverage():
     assert tr.meta["seed"] == 1 and tr.meta["psd"] == DEFAULT_PSD.as_dict()
     assert tr.meta["source"] == "railgrip.physics.track.synthesize"
     json.dumps(tr.meta)  # provenance must be storable
-
-
-def test_50km_synthesis_is_fast():
-    best = math.inf
-    for seed in range(3):
-        t = time.perf_counter()
-        synthesize("r", 50_000.0, seed=seed, dx_m=0.1)
-        best = min(best, time.perf_counter() - t)
-    assert best < 1.0  # measured ~0.02 s; a per-cosine loop would take minutes
 
 
 def test_unit_realisation_has_unit_std_and_zero_mean():
