@@ -12,7 +12,9 @@ default every train) and runs one :func:`railgrip.estimation.chain.make_estimato
 (position synchronisation, grey-box and friction fits with the track, AR(2) fit, then the
 shipped classifier: :func:`chain.load_classifier` ``"with_track"``, or ``"without_track"``
 with ``--no-track``), exactly the offline library: the same frames give the same results to
-rounding (``tests/services/test_lsq.py``). Each result is published as an
+rounding (``tests/services/test_lsq.py``). Every creep estimate updates the train's windows;
+an answer comes every ``chain.REPORT_EVERY_S`` (0.5 s: one adhesion estimate per five
+10-sample creep estimates at 100 Hz). Each answer is published as an
 :class:`AdhesionEstimate` on ``railgrip/<fleet>/train/<train>/adhesion``:
 
 - ``seq`` contiguous from 0 per train for the life of this process (a restarted lsq starts
@@ -56,11 +58,11 @@ train's state is unchanged): anything :func:`railgrip.io.messages.decode` refuse
 ``wrong_type``, ``key_mismatch`` (a creep estimate whose fleet/train is not its key's), and
 from the framework ``duplicate`` and ``out_of_order``; gaps are counted in ``gaps``.
 
-Cost (measured on the 2-core build machine, one 10-sample frame, decode + step + encode):
-mean 1.2-1.6 ms, median 0.6-1.0 ms, p99 8-11 ms: once a second the fine registration and the
-friction fit of the estimator take 5-10 ms. One lsq process keeps up with ~60 trains at
-100 Hz per core; shard trains over several workers (``--trains``) for more.
-``tests/services/test_lsq.py::test_step_cost`` prints it.
+Cost (measured in memory on the 2-core build machine, demo.toml's 10 167 frames, CPU time):
+the estimator takes 222 us per 10-sample frame on average (667 us before its per-frame path
+was compiled: docs/NOTES.md), the fine registration and the friction fit once a second per
+train ~1 ms of that; decode and encode come on top. The pipeline benchmark
+(``make bench``, bench/results.json ``pipeline``) measures the service over the bus.
 """
 
 from __future__ import annotations
