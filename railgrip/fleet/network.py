@@ -119,6 +119,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass
+from operator import attrgetter
 
 from railgrip.errors import ConfigError, MessageError, ParameterError
 
@@ -139,6 +140,8 @@ CLASSES: tuple[str, ...] = ("good", "low", "vlow", "unknown")
 SNAPSHOT_FORMAT = "railgrip.NetworkPicture/1"
 #: the snapshot's JSON text: compact, no NaN / Infinity (NetworkPicture.to_json)
 _COMPACT = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
+_T_LAST = attrgetter("t_last")
+_INF = math.inf
 
 #: operators' bands of mu (MODEL.md "Interpretation"): (label, lower bound [-]); the last band
 #: is "0.03 and below"
@@ -193,6 +196,19 @@ class Observation:
     confidence: float
 
     def __post_init__(self):
+        # the common case (plain str and float fields, what the aggregator hands over) in one
+        # expression accepting only what the checks below accept (-inf < x < inf: finite)
+        a, b, q, mu = self.from_m, self.to_m, self.confidence, self.mu_estimate
+        if (
+            type(a) is float and type(b) is float and type(q) is float
+            and type(self.t_s) is float and -_INF < self.t_s < _INF
+            and -_INF < a <= b < _INF and 0.0 <= q <= 1.0
+            and (mu is None or (type(mu) is float and 0.0 <= mu < _INF))
+            and self.adhesion_class in CLASSES
+            and type(self.train) is str and self.train and type(self.route) is str and self.route
+        ):  # fmt: skip
+            return
+
         def bad(what: str):
             raise ObservationError("invalid_observation", f"observation of {self.train!r}: {what}")
 
@@ -551,14 +567,18 @@ class NetworkPicture:
         if train not in s.trains:
             s.trains.append(train)
         if len(s.passes) > self.config.max_passes:
-            s.passes.remove(min(s.passes, key=lambda x: x.t_last))
+            s.passes.remove(min(s.passes, key=_T_LAST))
         return p
 
     def _fuse(self, s: _Seg, seg_len: float) -> None:
         """Recompute the fused class, mu and confidence of a segment from its passes."""
         cfg = self.config
-        passes = sorted(s.passes, key=lambda x: x.t_last, reverse=True)
+        passes = s.passes
+        if len(passes) > 1:
+            passes = sorted(passes, key=_T_LAST, reverse=True)
         t0 = passes[0].t_last
+        tau = cfg.tau_s
+        exp = math.exp
         one_minus_rho = 1.0 - cfg.recency
         carry = 1.0
         W = Sg = Sl = Sv = 0.0
@@ -568,28 +588,34 @@ class NetworkPicture:
         k_newest = None
         for p in passes:
             # coverage: the distance the window midpoints have swept, per segment length
-            kappa = min(1.0, (p.hi - p.lo) / seg_len)
-            kmax = max(kmax, kappa)
+            kappa = (p.hi - p.lo) / seg_len
+            if kappa > 1.0:
+                kappa = 1.0
+            if kappa > kmax:
+                kmax = kappa
             if k_newest is None:
                 k_newest = kappa
-            d = carry * math.exp(-(t0 - p.t_last) / cfg.tau_s)
+            tp = p.t_last
+            d = carry if tp == t0 else carry * exp(-(t0 - tp) / tau)  # (exp(-0) = 1)
             carry *= 1.0 - one_minus_rho * kappa
-            V = p.vg + p.vl + p.vv
-            if p.A <= 0.0:
+            A, vg, vl, vv = p.A, p.vg, p.vl, p.vv
+            V = vg + vl + vv
+            if A <= 0.0:
                 continue
-            qbar = V / p.A
+            qbar = V / A
             dk = d * kappa
             Dk += dk
             Dkq += dk * qbar
             if V > 0.0:
                 om = dk * qbar / V  # omega_p / V_p: multiplies the class masses into shares
-                Sg += om * p.vg
-                Sl += om * p.vl
-                Sv += om * p.vv
+                Sg += om * vg
+                Sl += om * vl
+                Sv += om * vv
                 W += dk * qbar
-            if p.mw > 0.0:
-                wm = dk * p.mw / p.A
-                Mm += wm * p.mm / p.mw
+            mw = p.mw
+            if mw > 0.0:
+                wm = dk * mw / A
+                Mm += wm * p.mm / mw
                 Mw += wm
         if W <= 0.0 or kmax < cfg.min_coverage:
             s.cls, s.conf, s.mu = "unknown", 0.0, None

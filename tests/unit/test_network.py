@@ -149,7 +149,13 @@ def test_mu_band(mu, band):
     "kw, what",
     [(dict(from_m=10.0, to_m=5.0), "from_m"), (dict(adhesion_class="wet"), "adhesion_class"),
      (dict(confidence=1.5), "confidence"), (dict(t_s=math.nan), "t_s"),
-     (dict(mu_estimate=-0.1), "mu_estimate"), (dict(train=""), "train")],
+     (dict(mu_estimate=-0.1), "mu_estimate"), (dict(train=""), "train"),
+     (dict(from_m=-math.inf), "from_m"), (dict(to_m=math.inf), "to_m"),
+     (dict(to_m=math.nan), "to_m"), (dict(t_s=-math.inf), "t_s"),
+     (dict(confidence=math.nan), "confidence"), (dict(confidence=-0.01), "confidence"),
+     (dict(mu_estimate=math.nan), "mu_estimate"), (dict(mu_estimate=math.inf), "mu_estimate"),
+     (dict(route=""), "route"), (dict(train=7), "train"), (dict(mu_estimate="0.1"), "mu_estimate"),
+     (dict(confidence=True), "confidence")],
 )  # fmt: skip
 def test_observation_validated(kw, what):
     base = dict(train="a", route="r", from_m=0.0, to_m=100.0, t_s=1.0, adhesion_class="low",
@@ -159,6 +165,19 @@ def test_observation_validated(kw, what):
     assert err.value.reason == "invalid_observation"
     assert what in str(err.value)
     assert isinstance(err.value, MessageError)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [{}, dict(from_m=100.0), dict(from_m=-0.0, t_s=0), dict(confidence=1), dict(mu_estimate=None),
+     dict(mu_estimate=0), dict(from_m=np.float64(3.0), confidence=np.float64(0.25)),
+     dict(adhesion_class="unknown", mu_estimate=None, confidence=0.0)],
+)  # fmt: skip
+def test_observation_accepts_floats_ints_and_numpy_floats(kw):
+    base = dict(train="a", route="r", from_m=0.0, to_m=100.0, t_s=1.0, adhesion_class="low",
+                mu_estimate=0.05, confidence=0.5)  # fmt: skip
+    o = Observation(**{**base, **kw})
+    assert (o.from_m, o.confidence) == ({**base, **kw}["from_m"], {**base, **kw}["confidence"])
 
 
 def _obs(train="a", route="r", a=0.0, b=150.0, t=0.0, cls="low", mu=0.06, q=0.8):
