@@ -367,12 +367,14 @@ class AlertEvent:
 class _Pass:
     """Accumulators of one pass (see the module docstring for the symbols)."""
 
-    __slots__ = ("train", "t_first", "t_last", "n", "A", "vg", "vl", "vv", "mm", "mw", "lo", "hi")
+    __slots__ = ("train", "t_first", "t_last", "n", "A", "vg", "vl", "vv", "mm", "mw", "lo", "hi",
+                 "enc")  # fmt: skip
 
     def __init__(self, train: str, t: float, mid: float):
         self.train, self.t_first, self.t_last, self.n = train, t, t, 0
         self.A = self.vg = self.vl = self.vv = self.mm = self.mw = 0.0
         self.lo = self.hi = mid  # extent of the window midpoints [m]
+        self.enc: str | None = None  # JSON text of to_list(), None once changed
 
     def to_list(self) -> list:
         return [self.train, self.t_first, self.t_last, self.n, self.A, self.vg, self.vl,
@@ -528,6 +530,7 @@ class NetworkPicture:
                 s = segs[k] = _Seg()
             s.enc = None  # it changes below (passes, fusion, alert state)
             p = self._pass_for(s, obs.train, t, mid)
+            p.enc = None
             p.n += 1
             p.A += w
             wq = w * q
@@ -801,7 +804,8 @@ class NetworkPicture:
         """:meth:`to_dict` as compact JSON text: exactly ``json.dumps(self.to_dict(),
         separators=(",", ":"), allow_nan=False)``, but re-encoding only the segments an
         observation touched since the last call (each segment keeps its entry's text until
-        then) and only the alert events logged since (events never change)."""
+        then, each pass until it changes) and only the alert events logged since (events
+        never change)."""
         enc = _COMPACT.encode
         routes = []
         for r, lst in self._segs.items():
@@ -810,7 +814,7 @@ class NetworkPicture:
                 if s is None:
                     continue
                 if s.enc is None:
-                    s.enc = f'"{k}":' + enc(_seg_dict(s))
+                    s.enc = f'"{k}":{{"passes":[{_passes_json(s.passes)}],{enc(_seg_rest(s))[1:]}'
                 items.append(s.enc)
             routes.append(enc(r) + ":{" + ",".join(items) + "}")
         events = self._events_enc
@@ -873,8 +877,23 @@ class NetworkPicture:
 
 def _seg_dict(s: _Seg) -> dict:
     """A segment's snapshot entry (NetworkPicture.to_dict "segments")."""
+    return {"passes": [p.to_list() for p in s.passes], **_seg_rest(s)}
+
+
+def _passes_json(passes: list[_Pass]) -> str:
+    """The JSON text of a segment's passes (without brackets), each pass's kept until the
+    pass changes."""
+    out = []
+    for p in passes:
+        if p.enc is None:
+            p.enc = _COMPACT.encode(p.to_list())
+        out.append(p.enc)
+    return ",".join(out)
+
+
+def _seg_rest(s: _Seg) -> dict:
+    """A segment's snapshot entry after "passes"."""
     return {
-        "passes": [p.to_list() for p in s.passes],
         "n_passes": s.n_passes,
         "trains": list(s.trains),
         "last_update_s": s.last_update_s,
