@@ -331,6 +331,10 @@ def history_line(msg: NetworkSegment | Alert) -> dict:
     }
 
 
+#: the history's JSON (json.dumps(line, allow_nan=False), one encoder for every line)
+_LINE = json.JSONEncoder(allow_nan=False)
+
+
 class History:
     """Appends published outputs to a JSON-lines file, one ``write`` per step."""
 
@@ -346,7 +350,8 @@ class History:
     def write(self, outputs) -> None:
         if not outputs:
             return
-        text = "".join(json.dumps(history_line(m), allow_nan=False) + "\n" for _, m in outputs)
+        enc = _LINE.encode
+        text = "".join([enc(history_line(m)) + "\n" for _, m in outputs])
         self._f.write(text.encode())
         self._f.flush()
         self.lines += len(outputs)
