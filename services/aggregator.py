@@ -69,12 +69,15 @@ framework, per train), and from the picture ``unknown_route`` (a route it does n
 ``outside_route`` (a span off the route's ends).
 
 Cost: ``step`` is 15-40 us per estimate (observe, plus building the outputs); see
-``tests/services/test_aggregator.py::test_step_cost``.
+``tests/services/test_aggregator.py::test_step_cost``. The snapshot costs what changed since
+the last one (``NetworkPicture.to_json``): ~5 ms every 2 s with 100 trains on 5 routes of 10 km
+(2.5-3 us per estimate; 36-60 ms when the whole picture was encoded with ``json.dump``).
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -182,10 +185,14 @@ def step(state: AggState, est: AdhesionEstimate):
     return state, out
 
 
+#: parse_train_key of the keys seen (one per train; a bad key raises each time, uncached)
+_train_key = functools.lru_cache(maxsize=4096)(parse_train_key)
+
+
 def decode_estimate(key: str, payload: bytes) -> AdhesionEstimate:
     """Decode an AdhesionEstimate and check that it belongs to its key (``key_mismatch``)."""
     msg = decode(payload, AdhesionEstimate)
-    tk = parse_train_key(key)
+    tk = _train_key(key)
     if (tk.fleet, tk.train) != (msg.fleet, msg.train):
         raise MessageError(
             "key_mismatch",

@@ -426,10 +426,12 @@ class NetworkPicture:
     config : a :class:`FusionConfig`, or keyword overrides of its fields (not both)
 
     Cost: :meth:`observe` is pure Python over the 1-2 segments an observation's core touches
-    and the <= ``max_passes`` passes of each: measured 8 us per call on 32 trains over 4 routes
-    (one pass per segment; ``test_observe_cost_on_a_fleet_stream``) and 15 us with 20 trains
+    and the <= ``max_passes`` passes of each: measured 6 us per call on 32 trains over 4 routes
+    (one pass per segment; ``test_observe_cost_on_a_fleet_stream``) and 12 us with 20 trains
     over one route (6 passes kept per segment), on one core of the 2-core build machine, i.e.
-    60 000-120 000 observations/s.
+    80 000-160 000 observations/s. :meth:`to_json` costs ~15 us per segment touched since its
+    last call (~5 ms for what 100 trains touch in 2 s) plus 0.3-2 ms to join the kept text of
+    ~900 observed segments (1 MB).
     """
 
     def __init__(self, routes: dict[str, float], segment_m: float = 50.0, *,

@@ -435,3 +435,16 @@ def test_the_tick_writes_the_snapshot_only_after_a_change(stream, tmp_path):
     pic, _ = direct(stream[:301])
     assert json.loads(snap.read_text()) == pic.to_dict()
     assert [p.name for p in tmp_path.iterdir()] == ["picture.json"]  # no temporary left
+
+
+def test_decode_checks_every_key_also_once_seen(stream):
+    m = stream[0]
+    good = adhesion_key(FLEET, m.train)
+    assert aggregator.decode_estimate(good, encode(m)) == m
+    assert aggregator.decode_estimate(good, encode(m)) == m  # the parsed key, kept
+    for key, reason in ((adhesion_key(FLEET, "Z"), "key_mismatch"),
+                        ("railgrip/t/train/A/nonsense", "bad_key"),
+                        ("railgrip/t/train/A/nonsense", "bad_key")):  # fmt: skip
+        with pytest.raises(MessageError) as exc:
+            aggregator.decode_estimate(key, encode(m))
+        assert exc.value.reason == reason
