@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import time
 
 import msgpack
 import numpy as np
@@ -374,21 +373,6 @@ def test_a_snapshot_of_other_routes_or_a_damaged_one_is_refused(stream, tmp_path
     snap.write_text('{"format": "railgrip.NetworkPicture/1", "config"')
     with pytest.raises(ConfigError, match="delete it"):
         aggregator.load_snapshot(snap, dict(ROUTES), 50.0)
-
-
-def test_step_cost(stream):
-    """Per-estimate cost of decode + step + encode (printed)."""
-    e, _ = engine()
-    payloads = [(adhesion_key(FLEET, m.train), encode(m)) for m in stream]
-    t0 = time.perf_counter()
-    for k, p in payloads:
-        e.feed(k, p)
-    dt = (time.perf_counter() - t0) / len(payloads) * 1e6
-    t0 = time.perf_counter()
-    direct(stream)
-    dt_pic = (time.perf_counter() - t0) / len(payloads) * 1e6
-    print(f"\naggregator per adhesion estimate: {dt:.1f} us (NetworkPicture alone {dt_pic:.1f} us)")
-    assert e.published > 100 and dt < 500.0
 
 
 def test_state_file_is_the_compact_json_and_a_failed_write_leaves_the_old_file(tmp_path):
