@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from concurrent.futures import ThreadPoolExecutor
 
 import msgpack
 import numpy as np
@@ -442,6 +443,36 @@ def test_direct_construction_runs_the_same_checks():
 def test_encode_refuses_non_messages():
     with pytest.raises(TypeError):
         encode({"schema": "railgrip.SensorFrame/1"})
+
+
+def test_finiteness_of_large_finite_values_and_of_mixed_infinities():
+    """The finiteness test sums the values first: a sum that overflows (all values finite)
+    must still pass, and +inf with -inf (a NaN sum, and a numpy 'invalid' warning, which is
+    an error under this pytest configuration) must be found, at its index."""
+    big = np.full(N, 1.7e308)  # the sum overflows to inf
+    msg = sensor(chainage_m=big, speed_mps=-big, y=np.full((N, 14), 1.7e308))
+    assert decode(encode(msg)) == msg
+    speed = np.zeros(N)
+    speed[[4, 6]] = np.inf, -np.inf
+    with pytest.raises(MessageError) as info:
+        sensor(speed_mps=speed)
+    assert str(info.value) == "non_finite: SensorFrame.speed_mps[4] is inf, expected finite values"
+    d = wire(sensor())
+    y = np.zeros((N, 14))
+    y[9, 13] = -np.inf
+    d["y"]["data"] = y.tobytes()
+    assert str(rejected(pack(d))) == (
+        "non_finite: SensorFrame.y[9, 13] is -inf, expected finite values"
+    )
+
+
+def test_encode_from_several_threads_gives_the_same_bytes():
+    # encode keeps one msgpack Packer per thread
+    msgs = examples()
+    want = [encode(x) for x in msgs]
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda i: encode(msgs[i % len(msgs)]), range(400)))
+    assert got == [want[i % len(msgs)] for i in range(400)]
 
 
 # -- schemas -------------------------------------------------------------------------------------
