@@ -22,8 +22,9 @@ Validation
 ----------
 Validation happens once, in ``__post_init__``: constructing a message directly and decoding
 one from bytes run the same checks (decode fills the slots from the wire map, then runs it).
-A failure raises :class:`railgrip.errors.MessageError` whose ``reason`` is a short counter
-key and whose text names the field and the problem:
+:class:`Encoded` checks a payload's header only, for relays that pass messages on. A
+failure raises :class:`railgrip.errors.MessageError` whose ``reason`` is a short counter key
+and whose text names the field and the problem:
 
 ===============  ==========================================================================
 reason           meaning
@@ -75,6 +76,7 @@ __all__ = [
     "AdhesionEstimate",
     "Alert",
     "CreepEstimate",
+    "Encoded",
     "Message",
     "NetworkSegment",
     "SensorFrame",
@@ -424,6 +426,8 @@ class _Message:
     SCHEMA: ClassVar[str]
     #: (field name, wire key, spec), in field order; set by _register
     _FIELDS: ClassVar[tuple[tuple[str, str, _Spec], ...]]
+    #: field name -> (wire key, spec); set by _register
+    _BY_NAME: ClassVar[dict[str, tuple[str, _Spec]]]
     #: the wire keys in field order, and a getter of the field values in that order
     _KEYS: ClassVar[tuple[str, ...]]
     _VALUES: ClassVar[Callable[[Any], tuple]]
@@ -493,6 +497,7 @@ def _register(cls: type) -> type:
     cls._FIELDS = tuple(
         (f.name, _WIRE_KEYS.get(f.name, f.name), f.metadata["spec"]) for f in fields(cls)
     )
+    cls._BY_NAME = {fname: (key, spec) for fname, key, spec in cls._FIELDS}
     cls._KEYS = tuple(key for _, key, _ in cls._FIELDS)
     cls._VALUES = operator.attrgetter(*(fname for fname, _, _ in cls._FIELDS))
     cls._CHECKS = tuple((fname, spec.check) for fname, _, spec in cls._FIELDS)
@@ -870,6 +875,68 @@ def decode(payload: bytes, expect: type | tuple[type, ...] | None = None) -> Mes
     """
     cls, obj = _open(payload, expect)
     return _build(cls, obj)
+
+
+class Encoded:
+    """A message kept in its wire form: read its header fields, re-encode it with some
+    replaced, without building the message and checking its arrays.
+
+    For a relay that passes messages on, such as ``railgrip replay`` re-stamping recorded
+    sensor frames (fleet, seq, t0_ns, origin_ns): opening checks what :func:`decode` checks
+    of everything but the arrays (msgpack map, schema, ``expect``, every field present,
+    every non-array field by its spec), with the same reasons and texts; the arrays, the
+    shapes and the cross-field rules are carried through unread, for whoever decodes the
+    re-encoded payload to validate. Unknown extra keys are kept.
+
+    Measured (one core, a SensorFrame of 10 x 14 samples): opening and ``replace`` of four
+    header fields 7.8 us, against 25 us for ``decode``, ``dataclasses.replace`` and
+    ``encode`` (35 us before decode and the checks were made cheaper).
+    """
+
+    __slots__ = ("cls", "_wire")
+
+    def __init__(self, payload: bytes, expect: type | tuple[type, ...] | None = None):
+        cls, obj = _open(payload, expect)
+        owner = cls.__name__
+        for fname, key, spec in cls._FIELDS:
+            try:
+                v = obj[key]
+            except KeyError:
+                raise _missing(cls, fname, key) from None
+            if not spec.is_array:
+                spec.check(owner, fname, v)
+        #: the message class
+        self.cls = cls
+        self._wire = obj
+
+    def _spec(self, name: str) -> tuple[str, _Spec]:
+        try:
+            key, spec = self.cls._BY_NAME[name]
+        except KeyError:
+            raise TypeError(f"{self.cls.__name__} has no field {name!r}") from None
+        if spec.is_array:
+            raise TypeError(
+                f"{self.cls.__name__}.{name} is an array, which Encoded does not read or "
+                "replace: decode the message for it"
+            )
+        return key, spec
+
+    def __getitem__(self, name: str) -> Any:
+        """The value of the non-array field ``name`` (checked when opened)."""
+        return self._wire[self._spec(name)[0]]
+
+    def replace(self, **changes: Any) -> bytes:
+        """The payload with the given non-array fields replaced, each checked by its spec."""
+        owner = self.cls.__name__
+        d = dict(self._wire)
+        for name, v in changes.items():
+            key, spec = self._spec(name)
+            d[key] = spec.check(owner, name, v)
+        return _pack(d)
+
+    def decode(self) -> Message:
+        """The message, validated in full as :func:`decode` validates it."""
+        return _build(self.cls, self._wire)
 
 
 def to_jsonable(msg: Message) -> dict[str, Any]:

@@ -366,6 +366,7 @@ class RecordingReader:
         topics: TopicFilter = None,
         include_truth: bool = True,
         start_ns: int | None = None,
+        decoder: Callable[[bytes, type], Any] = decode,
     ) -> Iterator[tuple[str, int, Message]]:
         """Yield ``(topic, log_time_ns, msg)`` in log-time order across channels.
 
@@ -374,20 +375,29 @@ class RecordingReader:
         topics : None (all), a topic, a list of topics, or a predicate ``topic -> bool``.
         include_truth : False leaves out the truth channels (keys with a ``truth`` chunk).
         start_ns : only messages with log time >= start_ns [ns].
+        decoder : ``decoder(payload, cls)``, what is yielded for a record of a ``cls``
+            channel, raising MessageError (then a RecordingError naming the file, the topic
+            and the log time) for one that does not decode. :func:`~railgrip.io.messages.decode`
+            by default; :class:`~railgrip.io.messages.Encoded` passes the payloads on with
+            their header checked and their arrays unread (``railgrip replay``).
         """
-        for channel, record, msg in self._records(topics, include_truth, start_ns):
+        for channel, record, msg in self._records(topics, include_truth, start_ns, decoder):
             yield channel.topic, record.log_time, msg
 
     def _records(
-        self, topics: TopicFilter, include_truth: bool, start_ns: int | None
-    ) -> Iterator[tuple[Channel, McapMessage, Message]]:
+        self,
+        topics: TopicFilter,
+        include_truth: bool,
+        start_ns: int | None,
+        decoder: Callable[[bytes, type], Any] = decode,
+    ) -> Iterator[tuple[Channel, McapMessage, Any]]:
         chosen = self._select(topics, include_truth)
         if not chosen:
             return
         it = self._reader.iter_messages(topics=chosen, starting_at=start_ns, log_time_order=True)
         for _schema, channel, record in self._guard(it):
             try:
-                msg = decode(record.data, expect=self._types[channel.id])
+                msg = decoder(record.data, self._types[channel.id])
             except MessageError as exc:
                 raise RecordingError(
                     f"{self.path}: the message on {channel.topic} at log time {record.log_time} ns "

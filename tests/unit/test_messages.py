@@ -22,6 +22,7 @@ from railgrip.io.messages import (
     AdhesionEstimate,
     Alert,
     CreepEstimate,
+    Encoded,
     NetworkSegment,
     SensorFrame,
     ServiceStats,
@@ -473,6 +474,89 @@ def test_encode_from_several_threads_gives_the_same_bytes():
     with ThreadPoolExecutor(4) as pool:
         got = list(pool.map(lambda i: encode(msgs[i % len(msgs)]), range(400)))
     assert got == [want[i % len(msgs)] for i in range(400)]
+
+
+# -- Encoded: re-stamping a payload without decoding its arrays -------------------------------
+
+
+@pytest.mark.parametrize("msg", examples(), ids=lambda x: type(x).__name__)
+def test_encoded_replace_nothing_gives_the_same_bytes(msg):
+    enc = Encoded(encode(msg), expect=type(msg))
+    assert enc.cls is type(msg)
+    assert enc.replace() == encode(msg)
+    assert enc.decode() == msg
+
+
+def test_encoded_restamps_the_header_fields():
+    msg = sensor()
+    enc = Encoded(encode(msg))
+    assert enc["seq"] == 3 and enc["fleet"] == "demo" and enc["origin_ns"] == msg.origin_ns
+    out = enc.replace(fleet="other", seq=17, t0_ns=5, origin_ns=1_800_000_000_000_000_000)
+    assert decode(out, expect=SensorFrame) == dataclasses.replace(
+        msg, fleet="other", seq=17, t0_ns=5, origin_ns=1_800_000_000_000_000_000
+    )
+    assert enc.replace(origin_ns=9) == encode(dataclasses.replace(msg, origin_ns=9))
+    est = examples()[3]
+    assert Encoded(encode(est))["adhesion_class"] == "low"  # field names, not wire keys
+    assert decode(Encoded(encode(est)).replace(adhesion_class="vlow")).adhesion_class == "vlow"
+    d = wire(msg)
+    d["future_field"] = [1, 2]
+    assert msgpack.unpackb(Encoded(pack(d)).replace(seq=4))["future_field"] == [1, 2]
+
+
+def test_encoded_checks_the_header_as_decode_does():
+    def refused(payload, **kw) -> str:
+        with pytest.raises(MessageError) as info:
+            Encoded(payload, **kw)
+        assert str(info.value) == str(rejected(payload, **kw))  # same reason, same text
+        return str(info.value)
+
+    assert refused(b"\xc1").startswith("malformed: payload is not one msgpack map")
+    assert refused(pack([1])) == "malformed: payload is a msgpack list, expected a map"
+    assert refused(encode(sensor()), expect=TruthFrame).startswith("wrong_type: got a rail")
+    d = wire(sensor())
+    d["schema"] = "railgrip.SensorFrame/2"
+    assert refused(pack(d)).startswith("schema_version: schema 'railgrip.SensorFrame/2'")
+    d = wire(sensor())
+    del d["y"]  # an array: present, though unread
+    assert refused(pack(d)) == "missing_field: SensorFrame.y is missing"
+    for key, value, text in [
+        ("seq", -1, "bad_value: SensorFrame.seq is -1, expected >= 0"),
+        ("train", "a b", "bad_value: SensorFrame.train is 'a b', expected a non-empty"),
+        ("t0_ns", 1.0, "bad_type: SensorFrame.t0_ns is float (1.0), expected int"),
+        ("rate_hz", float("nan"), "non_finite: SensorFrame.rate_hz is nan, expected a finite"),
+    ]:
+        d = wire(sensor())
+        d[key] = value
+        assert refused(pack(d)).startswith(text)
+
+
+def test_encoded_leaves_the_arrays_to_the_consumer():
+    d = wire(sensor())
+    y = sensor().y.copy()
+    y[0, 1] = np.nan
+    d["y"]["data"] = y.tobytes()
+    d["speed_mps"]["shape"] = [N - 1]  # wrong shape and byte count
+    out = Encoded(pack(d)).replace(origin_ns=1)
+    with pytest.raises(MessageError) as info:
+        decode(out)
+    assert info.value.reason == "bad_shape" and "SensorFrame.speed_mps" in str(info.value)
+
+
+def test_encoded_replace_checks_the_new_values_and_names():
+    enc = Encoded(encode(sensor()))
+    with pytest.raises(MessageError) as info:
+        enc.replace(seq=-2)
+    assert str(info.value) == "bad_value: SensorFrame.seq is -2, expected >= 0"
+    with pytest.raises(MessageError) as info:
+        enc.replace(fleet="a/b")
+    assert info.value.reason == "bad_value"
+    with pytest.raises(TypeError, match="SensorFrame has no field 'sequence'"):
+        enc.replace(sequence=1)
+    with pytest.raises(TypeError, match="SensorFrame.y is an array"):
+        enc.replace(y=np.zeros((N, 14)))
+    with pytest.raises(TypeError, match="SensorFrame.chainage_m is an array"):
+        enc["chainage_m"]
 
 
 # -- schemas -------------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ from railgrip.cli import main as cli_main
 from railgrip.errors import RecordingError
 from railgrip.io import recording as rec
 from railgrip.io.keys import sensors_key, truth_key
-from railgrip.io.messages import SensorFrame, TruthFrame, encode, to_jsonable
+from railgrip.io.messages import Encoded, SensorFrame, TruthFrame, encode, to_jsonable
 from railgrip.io.recording import RecordingReader, RecordingWriter
 from tests.unit.golden import make_golden
 
@@ -302,6 +302,32 @@ def test_check_reports_time_going_backwards_and_bad_payloads(tmp_path):
     with RecordingReader(path) as r, pytest.raises(RecordingError, match="does not decode"):
         list(r.messages())
     assert rec.recover(path, tmp_path / "out.mcap") == 3
+
+
+def test_messages_with_another_decoder(tmp_path):
+    """``decoder=Encoded`` yields the payloads with their header checked (replay); a record
+    whose header is bad is still a RecordingError naming the file, topic and log time."""
+    path = tmp_path / "enc.mcap"
+    topic = sensors_key("demo", "t1")
+    with RecordingWriter(path) as w:
+        w.write(topic, frame(0), 100)
+        w.write(truth_key("demo", "t1"), truth(0), 100)
+        bad = msgpack.unpackb(encode(frame(1)), raw=False)
+        del bad["vehicle"]
+        w.write_encoded(topic, SensorFrame, msgpack.packb(bad, use_bin_type=True), 200)
+    with RecordingReader(path) as r:
+        it = r.messages(decoder=Encoded)
+        got = [next(it), next(it)]
+        assert {(t, m.cls) for t, _, m in got} == {
+            (topic, SensorFrame),
+            (truth_key("demo", "t1"), TruthFrame),
+        }
+        assert [m.decode() for _, _, m in got if m.cls is SensorFrame] == [frame(0)]
+        with pytest.raises(RecordingError) as info:
+            next(it)
+    text = str(info.value)
+    assert f"{path}: the message on {topic} at log time 200 ns does not decode" in text
+    assert "missing_field: SensorFrame.vehicle is missing" in text
 
 
 def test_check_of_a_good_file(tmp_path):
