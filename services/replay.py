@@ -16,9 +16,16 @@ channel of a recording (creep, adhesion, stats, ... in a recorder's file) is lef
   keys and the ``fleet`` field are rewritten to it where the recording says otherwise.
 - ``seq`` is kept as recorded; ``origin_ns`` is set to the wall clock when the frame is
   handed to zenoh (within the same 2 ms tick as the put; the end-to-end latency the
-  services report starts there). Frames are re-encoded (``dataclasses.replace`` +
-  ``encode``: 20 us per frame measured, against 5 us for the encode alone; a byte patch would
-  save ~15 us per frame but needs a second, hand-written view of the codec).
+  services report starts there).
+- Frames are re-stamped in their wire form (:class:`railgrip.io.messages.Encoded`): the
+  header (schema, every field present, the non-array fields) is checked, the arrays are
+  passed on unread and validated where they are consumed (kbf decodes at its boundary). A
+  record whose header is bad (not a msgpack map of the channel's type, a field missing or
+  invalid) stops replay with an error naming the file, as any record that does not decode
+  did before. Measured in memory (one core, the three recordings merged and looped,
+  ``--fast``): the tick path takes 24 us of CPU per sensor frame read from the file and
+  re-stamped, 21 us per frame with ``--truth`` (was 57 and 75 us with ``decode``,
+  ``dataclasses.replace`` and ``encode``); the MCAP reader is most of what is left.
 - ``--start S`` skips the first S seconds (from the earliest message of all the files).
 - ``--trains A,B`` keeps only those trains (error if one is not in the recordings).
 
@@ -31,8 +38,9 @@ control: when zenoh's transmit queue is full the put waits (back-pressure, never
 the way to the router). Back-pressure ends at each subscriber's callback: a service queues
 what it cannot process yet (``queue_size``, default 100 000 messages) and beyond that counts
 ``dropped_queue_full``, so ``--fast`` on a large fleet can outrun a slow pipeline. Measured
-here (2 shared cores): ``--fast`` sustains ~9 300 frames/s (three recordings merged and
-looped, a kbf subscribed and keeping up), 11-14 000 frames/s on one 300-frame file.
+here (2 shared cores, before frames were re-stamped in their wire form): ``--fast`` sustains
+~9 300 frames/s (three recordings merged and looped, a kbf subscribed and keeping up),
+11-14 000 frames/s on one 300-frame file.
 
 Looping (``--loop``)
 --------------------
@@ -65,7 +73,6 @@ pacing running as the service's tick.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import heapq
 import signal
 import sys
@@ -78,6 +85,7 @@ from typing import Any
 
 from railgrip.errors import ConfigError, MessageError, RecordingError
 from railgrip.io.keys import parse_train_key, sensors_key, truth_key
+from railgrip.io.messages import Encoded
 
 NAME = "replay"
 #: seconds between two pacing ticks
@@ -174,10 +182,11 @@ class Source:
                 f"({(self.end_ns - min(starts)) / 1e9:.3f} s long)"
             )
 
-    def messages(self) -> Iterator[tuple[str, int, Any]]:
-        """One pass: ``(topic, log_time_ns, message)`` in log-time order across files."""
+    def messages(self) -> Iterator[tuple[str, int, Encoded]]:
+        """One pass: ``(topic, log_time_ns, frame)`` in log-time order across files, each frame
+        an :class:`Encoded` with its header checked (RecordingError for a bad record)."""
         its = [
-            r.messages(topics=t, include_truth=True, start_ns=self.start_ns)
+            r.messages(topics=t, include_truth=True, start_ns=self.start_ns, decoder=Encoded)
             for r, t in zip(self.readers, self.topics, strict=True)
             if t
         ]
@@ -217,6 +226,7 @@ class ReplayState:
     _first_seq: dict[str, int] = field(default_factory=dict)
     _last_out: dict[str, int] = field(default_factory=dict)
     _offset: dict[str, int] = field(default_factory=dict)
+    _keys: dict[str, tuple[str, bool]] = field(default_factory=dict)  # topic -> (key, truth)
 
     def _peek(self) -> tuple | None:
         if self._next is None:
@@ -238,30 +248,45 @@ class ReplayState:
         shifted = log_ns + self.loop * self.period_ns - self.first_log_ns
         return self.t_first_mono + round(shifted / self.cfg.rate)
 
-    def emit(self, topic: str, log_ns: int, msg: Any) -> tuple[str, Any]:
-        """The (key, message) to publish for a recorded message, in the current loop."""
+    def _first(self, topic: str, log_ns: int, frame: Encoded) -> None:
+        """Start the timeline at the first frame; the loop period needs its length, so that
+        one frame is decoded in full."""
+        try:
+            msg = frame.decode()
+        except MessageError as exc:
+            files = ", ".join(str(p) for p in self.cfg.files)
+            raise RecordingError(
+                f"the first frame, on {topic} at log time {log_ns} ns, does not decode ({exc}); "
+                f"run `railgrip recording check` on {files}"
+            ) from exc
+        self.first_log_ns = log_ns
+        self.t_first_mono = self.clock()
+        frame_ns = round(msg.n * 1e9 / msg.rate_hz)
+        self.period_ns = self.source.end_ns - log_ns + frame_ns
+
+    def emit(self, topic: str, log_ns: int, frame: Encoded) -> tuple[str, bytes]:
+        """The (key, payload) to publish for a recorded frame, in the current loop."""
         if self.first_log_ns is None:
-            self.first_log_ns = log_ns
-            self.t_first_mono = self.clock()
-            frame_ns = round(msg.n * 1e9 / msg.rate_hz)
-            self.period_ns = self.source.end_ns - log_ns + frame_ns
-        tk = parse_train_key(topic)
-        self._first_seq.setdefault(topic, msg.seq)
-        seq = msg.seq + self._offset.get(topic, 0)
+            self._first(topic, log_ns, frame)
+        try:
+            key, truth = self._keys[topic]
+        except KeyError:
+            tk = parse_train_key(topic)
+            truth = tk.stream == "truth"
+            key = (truth_key if truth else sensors_key)(self.cfg.fleet, tk.train)
+            self._keys[topic] = key, truth
+        recorded = frame["seq"]
+        self._first_seq.setdefault(topic, recorded)
+        seq = recorded + self._offset.get(topic, 0)
         self._last_out[topic] = seq
-        fleet = self.cfg.fleet
-        out = dataclasses.replace(
-            msg,
-            fleet=fleet,
+        out = frame.replace(
+            fleet=self.cfg.fleet,
             seq=seq,
-            t0_ns=msg.t0_ns + self.loop * self.period_ns,
+            t0_ns=frame["t0_ns"] + self.loop * self.period_ns,
             origin_ns=self.wall(),
         )
-        if tk.stream == "truth":
+        if truth:
             self.published_truth += 1
-            key = truth_key(fleet, tk.train)
-        else:
-            key = sensors_key(fleet, tk.train)
         self.published += 1
         self.last_log_ns = log_ns
         self.t_last_mono = self.clock()
@@ -309,7 +334,7 @@ def tick(state: ReplayState, _now_ns: int):
                 if not out:
                     state.done.set()
                 break
-            topic, log_ns, msg = item
+            topic, log_ns, frame = item
             if (
                 state.cfg.rate is not None
                 and state.first_log_ns is not None
@@ -317,8 +342,8 @@ def tick(state: ReplayState, _now_ns: int):
             ):
                 break
             state._next = None
-            out.append(state.emit(topic, log_ns, msg))
-    except RecordingError as exc:  # a damaged chunk found while reading: stop, exit 2
+            out.append(state.emit(topic, log_ns, frame))
+    except RecordingError as exc:  # a damaged chunk or record found while reading: stop, exit 2
         state.error = exc
         state.done.set()
     return state, out

@@ -1,19 +1,23 @@
 """Replay without a bus: the merged source, the pacing tick (fake clocks), loops that continue
-seq and time, the fleet rewrite, damaged files, and the Service on the fake bus."""
+seq and time, the fleet rewrite, damaged files and records, and the Service on the fake bus."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shutil
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 
 from railgrip import cli
-from railgrip.errors import ConfigError, RecordingError
+from railgrip.errors import ConfigError, MessageError, RecordingError
 from railgrip.io.bus import BusOptions
-from railgrip.io.messages import SensorFrame, TruthFrame, decode
+from railgrip.io.keys import sensors_key
+from railgrip.io.messages import SensorFrame, TruthFrame, decode, encode
+from railgrip.io.recording import RecordingReader, RecordingWriter
 from services import replay
 from services.common import SeqTracker, Service
 from tests.conftest import wait_until
@@ -78,16 +82,16 @@ def test_two_files_merge_in_log_time_order():
     assert len(items) == 600
     times = [t for _, t, _ in items]
     assert times == sorted(times)
-    assert {m.train for _, _, m in items} == {"ref-dry", "ref-vlow"}
-    assert all(isinstance(m, SensorFrame) for _, _, m in items)  # no truth unless asked
+    assert {m["train"] for _, _, m in items} == {"ref-dry", "ref-vlow"}
+    assert all(m.cls is SensorFrame for _, _, m in items)  # no truth unless asked
 
 
 def test_train_filter_truth_and_start():
     src = replay.Source(cfg(DRY, VLOW, trains=frozenset({"ref-vlow"}), truth=True, start_s=20.0))
     items = list(src.messages())
     src.close()
-    assert {m.train for _, _, m in items} == {"ref-vlow"}
-    assert sum(isinstance(m, TruthFrame) for _, _, m in items) == 100
+    assert {m["train"] for _, _, m in items} == {"ref-vlow"}
+    assert sum(m.cls is TruthFrame for _, _, m in items) == 100
     assert min(t for _, t, _ in items) >= 90_000_000 + 20_000_000_000
     assert len(items) == 200  # frames of log time 20.09 .. 29.99 s, sensors and truth
 
@@ -136,6 +140,72 @@ def test_a_chunk_damaged_mid_file_stops_replay_with_the_error(tmp_path, state):
     assert len(out) < 300
 
 
+def frames_of(path: Path, n: int) -> list[SensorFrame]:
+    with RecordingReader(path) as r:
+        return [m for _, _, m in r.messages(include_truth=False)][:n]
+
+
+def write_payloads(path: Path, payloads: list[bytes]) -> str:
+    """A recording of raw payloads on one SensorFrame channel, 100 ms apart; its topic."""
+    topic = sensors_key("demo", "t1")
+    with RecordingWriter(path) as w:
+        for i, p in enumerate(payloads):
+            w.write_encoded(topic, SensorFrame, p, 1_000_000_000 + i * 100_000_000)
+    return topic
+
+
+def wire(msg) -> dict:
+    return msgpack.unpackb(encode(msg), raw=False)
+
+
+def test_a_bad_header_stops_replay_naming_the_file_after_the_good_frames(tmp_path, state):
+    good = [dataclasses.replace(f, train="t1") for f in frames_of(DRY, 3)]
+    bad = wire(good[2])
+    bad["seq"] = "3"
+    path = tmp_path / "badseq.mcap"
+    topic = write_payloads(path, [encode(good[0]), encode(good[1]), msgpack.packb(bad)])
+    st = state(cfg(path, rate=None, fleet="demo"))
+    out = drain(st)
+    assert [decode(p).seq for _, p in out] == [good[0].seq, good[1].seq]
+    assert isinstance(st.error, RecordingError)
+    text = str(st.error)
+    assert str(path) in text and topic in text and "at log time 1200000000 ns" in text
+    assert "does not decode (bad_type: SensorFrame.seq is str ('3'), expected int)" in text
+
+
+def test_the_arrays_are_passed_on_for_the_consumer_to_validate(tmp_path, state):
+    """A NaN sample is not replay's to judge (it does not read the arrays): kbf rejects it as
+    ``non_finite`` at its decode, with the field named."""
+    good = [dataclasses.replace(f, train="t1") for f in frames_of(DRY, 3)]
+    nan = wire(good[1])
+    y = good[1].y.copy()
+    y[3, 2] = np.nan
+    nan["y"]["data"] = y.tobytes()
+    path = tmp_path / "nan.mcap"
+    write_payloads(path, [encode(good[0]), msgpack.packb(nan), encode(good[2])])
+    st = state(cfg(path, rate=None, fleet="demo"), wall=lambda: 7)
+    out = drain(st)
+    assert st.error is None and len(out) == 3
+    assert decode(out[0][1]) == dataclasses.replace(good[0], fleet="demo", origin_ns=7)
+    with pytest.raises(MessageError) as info:
+        decode(out[1][1])
+    assert str(info.value) == "non_finite: SensorFrame.y[3, 2] is nan, expected finite values"
+    assert decode(out[2][1]).seq == good[2].seq
+
+
+def test_a_first_frame_that_does_not_decode_stops_replay_before_publishing(tmp_path, state):
+    first = wire(dataclasses.replace(frames_of(DRY, 1)[0], train="t1"))
+    first["chainage_m"]["data"] = first["chainage_m"]["data"][:-8]  # its length gives the period
+    path = tmp_path / "short.mcap"
+    write_payloads(path, [msgpack.packb(first)])
+    st = state(cfg(path, rate=None))
+    assert drain(st) == []
+    assert isinstance(st.error, RecordingError)
+    assert "the first frame, on railgrip/demo/train/t1/sensors at log time" in str(st.error)
+    assert "bad_shape: SensorFrame.chainage_m has 72 data bytes" in str(st.error)
+    assert str(path) in str(st.error)
+
+
 # --------------------------------------------------------------------------------------
 # Pacing, rewriting, looping
 # --------------------------------------------------------------------------------------
@@ -150,18 +220,19 @@ def test_rate_paces_by_log_time(state):
     assert replay.tick(st, 0)[1] == []
     clock.t += 1
     st, out = replay.tick(st, 0)
-    assert [m.seq for _, m in out] == [1]
+    assert [decode(p).seq for _, p in out] == [1]
     clock.t += 1_000_000_000  # 1 s later: 20 more frames are due
     st, out = replay.tick(st, 0)
-    assert [m.seq for _, m in out] == list(range(2, 22))
+    assert [decode(p).seq for _, p in out] == list(range(2, 22))
 
 
 def test_fast_publishes_everything_in_batches_and_rewrites_the_fleet(state):
     st = state(cfg(DRY, VLOW, rate=None, fleet="demo", truth=True), wall=lambda: 42)
     st, first = replay.tick(st, 0)
     assert len(first) == replay.MAX_BATCH
-    out = first + drain(st)
+    out = [(k, decode(p)) for k, p in first + drain(st)]  # what a consumer gets: all valid
     assert len(out) == 1200 and st.published == 1200 and st.published_truth == 600
+    assert {type(m) for k, m in out if k.endswith("/truth")} == {TruthFrame}
     keys = {k for k, _ in out}
     assert keys == {
         f"railgrip/demo/train/{t}/{s}"
@@ -170,14 +241,13 @@ def test_fast_publishes_everything_in_batches_and_rewrites_the_fleet(state):
     }
     assert all(m.fleet == "demo" and m.origin_ns == 42 for _, m in out)
     # seq and samples as recorded
-    src = replay.Source(cfg(DRY))
-    recorded = [m for _, _, m in src.messages()]
-    src.close()
+    with RecordingReader(DRY) as r:
+        recorded = [m for _, _, m in r.messages(include_truth=False)]
     ours = [m for k, m in out if k == "railgrip/demo/train/ref-dry/sensors"]
     assert [m.seq for m in ours] == [m.seq for m in recorded]
-    assert all(
-        (a.y == b.y).all() and a.t0_ns == b.t0_ns for a, b in zip(ours, recorded, strict=True)
-    )
+    # as recorded but for the re-stamped fleet and origin_ns (seq and t0_ns: no loop here)
+    assert recorded[0].fleet != "demo"
+    assert ours == [dataclasses.replace(b, fleet="demo", origin_ns=42) for b in recorded]
     assert "1200 messages (600 sensor, 600 truth) from 2 file(s)" in st.summary()
 
 
@@ -189,7 +259,7 @@ def test_loop_continues_seq_and_time_so_downstream_sees_no_duplicate(state):
         st, batch = replay.tick(st, 0)
         out += batch
     assert len(out) == replay.MAX_BATCH  # one tick runs through six loops and a bit
-    frames = [m for _, m in out]
+    frames = [decode(p) for _, p in out]
     assert [m.seq for m in frames] == list(range(290, 290 + len(out)))
     tracker = SeqTracker()
     assert all(tracker.check("k", m.seq).kind in ("first", "ok") for m in frames)
