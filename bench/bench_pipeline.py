@@ -9,8 +9,10 @@ would) is simulated once (in blocks, as the search needs more trains; each block
 simulation chunk so that the phases hold throughout) into a temporary directory.
 A trial with N trains:
 
-1. ``railgrip up`` starts the default graph (router on a free loopback port, trackstore on
-   the fleet's tracks, kbf, lsq asking the track store, aggregator), one process each;
+1. ``railgrip up`` starts the graph of ``railgrip fleet run`` (router on a free loopback
+   port, trackstore on the fleet's tracks, kbf, lsq asking the track store, aggregator), one
+   process each but lsq: ``LSQ_WORKERS`` (2) workers, each given half of the trains
+   (``--trains`` shards, :func:`lsq_shards`);
 2. a subscriber in this process takes every ``.../creep`` and ``.../adhesion`` sample and
    notes its arrival wall clock (``time.time_ns``; decoded only after the run);
 3. ``railgrip replay`` publishes the N trains' recordings at real time (``--rate 1``); it
@@ -34,8 +36,9 @@ load, measured) and holds up every estimate queued behind it (a ~200 ms burst at
 N is kept in real time with no loss when, in that trial:
 
 - every sensor frame gave exactly one creep estimate (by ``sensor_seq``, per train), and
-  every ``REPORT_STEP``-th creep estimate from a train's first adhesion estimate on gave
-  one adhesion estimate (lsq answers every ``chain.REPORT_EVERY_S``, 0.5 s);
+  from a train's first adhesion estimate on, the creep estimate that completes
+  ``REPORT_SAMPLES`` samples since the last one gave one adhesion estimate (lsq answers
+  every ``chain.REPORT_EVERY_S``, 0.5 s: every 5th 10-sample frame);
 - no service rejected anything (``dropped_queue_full`` included) or saw a sequence gap;
 - the pipeline kept up: the median adhesion latency over the last ``TAIL_S`` of the replay
   is under ``TAIL_MEDIAN_MS`` (a backlog growing at even 0.5 % of real time would be
@@ -103,6 +106,10 @@ RATE_HZ = 100.0  # [Hz] sensor rate; frames of 10 samples
 TRAINS_PER_ROUTE = 20
 SPACING_M = 150.0  # [m] between trains on a route (MIN_HEADWAY_M is 100)
 MAX_TRAINS = 400
+#: lsq worker processes (``railgrip up`` workers with train shards), one per core: the lsq
+#: step is the most expensive per frame (~0.35 ms of CPU), so one process would hold a core
+#: at ~270 trains and queue behind every burst before that
+LSQ_WORKERS = 2
 N_START = 25
 WARMUP_S = 2.0  # [s] frames published before this (from the first one) are not in latency
 TAIL_S = 5.0  # [s] the end of the replay where the backlog is judged
@@ -111,8 +118,8 @@ DRAIN_S = 5.0  # [s]
 ABORT_LAG_MS = 3000.0  # [ms]
 BUDGET_S = 240.0  # [s] of trials in the search
 OFFLINE_TRAINS = 10
-#: creep estimates (10-sample frames) per adhesion estimate (chain.REPORT_EVERY_S)
-REPORT_STEP = round(REPORT_EVERY_S * RATE_HZ / 10)
+#: samples between two adhesion estimates of a train (chain.REPORT_EVERY_S)
+REPORT_SAMPLES = round(REPORT_EVERY_S * RATE_HZ)
 #: each train's first adhesion estimates (its first second of them) left out of the adhesion
 #: latencies (start-up: the trains' windows fill together, and lsq's first friction fit
 #: loads a numba kernel)
@@ -196,18 +203,22 @@ def _railgrip(*args: str) -> list[str]:
     return [sys.executable, "-m", "railgrip.cli", *args]
 
 
-def _cpu_s(pid: int) -> float | None:
-    """User + system CPU time of a live process [s] (None if it is gone)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+def _cpu_s(pids: list[int]) -> float | None:
+    """User + system CPU time of live processes [s], summed (None if one is gone)."""
+    total = 0.0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            return None
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
 
 
-def _children(pid: int) -> dict[str, int]:
-    """Service name -> pid of the direct children of ``railgrip up`` (``router`` included)."""
-    out = {}
+def _children(pid: int) -> dict[str, list[int]]:
+    """Service name -> pids of the direct children of ``railgrip up`` (``router`` included;
+    several for a service with workers)."""
+    out: dict[str, list[int]] = {}
     for task in Path(f"/proc/{pid}/task").glob("*"):
         try:
             kids = (task / "children").read_text().split()
@@ -219,11 +230,18 @@ def _children(pid: int) -> dict[str, int]:
             except OSError:
                 continue
             if len(argv) > 3 and argv[1:3] == [b"-m", b"railgrip.cli"]:
-                out[argv[3].decode()] = int(k)
+                out.setdefault(argv[3].decode(), []).append(int(k))
     return out
 
 
 SERVICES = ("trackstore", "kbf", "lsq", "aggregator")
+
+
+def lsq_shards(n: int) -> list[list[str]]:
+    """The trials' ``n`` trains in ``LSQ_WORKERS`` contiguous shards, one per lsq worker."""
+    ids = [f"t{i:03d}" for i in range(n)]
+    k = -(-n // LSQ_WORKERS)
+    return [ids[i : i + k] for i in range(0, n, k)]
 
 
 @dataclass
@@ -243,9 +261,31 @@ def _pct(a, q) -> float | None:
 
 
 def _status(bus) -> dict[str, dict]:
+    """Service name -> its counters (the workers of a service summed; lag and queue time the
+    largest of them)."""
     from services.launch import collect_status
 
-    return {r.name: r.as_dict() for r in collect_status(bus, FLEET, 1.0)}
+    out: dict[str, dict] = {}
+    for r in collect_status(bus, FLEET, 1.0):
+        row = r.as_dict()
+        if r.name not in out:
+            out[r.name] = {**row, "instances": 1}
+            continue
+        m = out[r.name]
+        m["instances"] += 1
+        if "received" not in row or "received" not in m:  # a worker without stats yet
+            m.pop("received", None)
+            continue
+        for k in ("received", "published", "gaps"):
+            m[k] += row[k]
+        m["rejected"] = {k: m["rejected"].get(k, 0) + row["rejected"].get(k, 0)
+                         for k in {*m["rejected"], *row["rejected"]}}  # fmt: skip
+        lags = [v for v in (m.get("lag_ms"), row.get("lag_ms")) if v is not None]
+        m["lag_ms"] = max(lags) if lags else None
+        ex, ey = m["extra"], row["extra"]
+        ex["queue_depth"] = (ex.get("queue_depth") or 0) + (ey.get("queue_depth") or 0)
+        ex["queue_ms"] = max(ex.get("queue_ms") or 0, ey.get("queue_ms") or 0)
+    return out
 
 
 def trial(fleet: Fleet, n: int, log=print) -> Trial:
@@ -257,7 +297,7 @@ def trial(fleet: Fleet, n: int, log=print) -> Trial:
     fleet.ensure(n)
     work = Path(tempfile.mkdtemp(prefix=f"trial-{n}-", dir=fleet.root))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    write_pipeline(work, FLEET, endpoint, fleet.tracks)
+    write_pipeline(work, FLEET, endpoint, fleet.tracks, lsq_shards=lsq_shards(n))
     res = Trial(n)
     got: list[tuple[int, int, bytes]] = []  # (arrival ns, 0 creep / 1 adhesion, payload)
     polls: list[dict] = []
@@ -273,7 +313,9 @@ def trial(fleet: Fleet, n: int, log=print) -> Trial:
                     if up.poll() is not None:
                         raise RuntimeError(f"railgrip up ended ({up.returncode}); see {work}")
                     rows = _status(bus)
-                    if all(s in rows and "received" in rows[s] for s in SERVICES):
+                    if all(s in rows and "received" in rows[s] for s in SERVICES) and (
+                        rows["lsq"]["instances"] == len(lsq_shards(n))
+                    ):
                         break
                     if time.monotonic() > t_end:
                         raise RuntimeError(f"the pipeline did not come up; see {work}")
@@ -420,6 +462,7 @@ def _judge(fleet: Fleet, n: int, got, rows, polls, reasons: list[str], aborted: 
 
     trains = [f"t{i:03d}" for i in range(n)]
     creep_seen: dict[str, dict[int, int]] = {t: {} for t in trains}  # sensor_seq -> origin
+    creep_n: dict[int, int] = {}  # origin -> samples in the frame
     creep_dup = 0
     lat_c: dict[tuple[str, int], float] = {}  # (train, origin_ns) -> ms
     adh: dict[str, list[tuple[int, int, float]]] = {t: [] for t in trains}  # (seq, origin, ms)
@@ -430,6 +473,7 @@ def _judge(fleet: Fleet, n: int, got, rows, polls, reasons: list[str], aborted: 
             if m.sensor_seq in creep_seen[m.train]:
                 creep_dup += 1
             creep_seen[m.train][m.sensor_seq] = m.origin_ns
+            creep_n[m.origin_ns] = m.n
             lat_c[(m.train, m.origin_ns)] = ms
         else:
             adh[m.train].append((m.seq, m.origin_ns, ms))
@@ -445,10 +489,15 @@ def _judge(fleet: Fleet, n: int, got, rows, polls, reasons: list[str], aborted: 
         if not a:
             missing_adh += 0 if aborted else 1
             continue
-        # one adhesion estimate every REPORT_STEP creep estimates from the first one
-        origins_t = sorted(creep_seen[t].values())
-        i0 = origins_t.index(a[0][1]) if a[0][1] in origins_t else 0
-        want = set(origins_t[i0::REPORT_STEP])
+        # from the first one, an adhesion estimate with the creep estimate that completes
+        # REPORT_SAMPLES samples since the last (what AdhesionEstimator does)
+        origins_t = sorted(o for o in creep_seen[t].values() if o >= a[0][1])
+        want, since = set(), REPORT_SAMPLES
+        for o in origins_t:
+            since += creep_n[o]
+            if since >= REPORT_SAMPLES:
+                want.add(o)
+                since = 0
         have = {o for _s, o, _ms in a}
         missing_adh += 0 if aborted else len(want - have)
         stage += [ms - lat_c[(t, o)] for _s, o, ms in a[FIRST_SKIPPED:] if (t, o) in lat_c]
@@ -681,6 +730,7 @@ def run(budget_s: float = BUDGET_S, single: int | None = None, log=None) -> dict
             "trains_realtime_200": best >= 200,
             "stage_p99_under_20ms": all(v is not None and v < 20.0 for v in stage_p99),
         },
+        "lsq_workers": LSQ_WORKERS,
         "simulate_s": fleet.sim_s,
         "duration_s": DURATION_S,
         "cpus": os.cpu_count(),

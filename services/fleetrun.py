@@ -37,11 +37,19 @@ def _railgrip(*args: str) -> list[str]:
     return [sys.executable, "-m", "railgrip.cli", *args]
 
 
-def write_pipeline(out: Path, fleet: str, endpoint: str, tracks: Path | None = None) -> Path:
+def write_pipeline(
+    out: Path, fleet: str, endpoint: str, tracks: Path | None = None,
+    lsq_shards: list[list[str]] | None = None,
+) -> Path:  # fmt: skip
     """``out/pipeline.toml``: router on ``endpoint``, trackstore, kbf, lsq, aggregator (its
     snapshot and history in ``out``), all on the track file ``tracks`` (default
-    ``out/tracks.npz``)."""
+    ``out/tracks.npz``). ``lsq_shards`` (lists of train ids) runs one lsq worker per shard
+    instead of one for every train."""
     tracks = str((tracks or out / "tracks.npz").resolve())
+    lsq = ""
+    if lsq_shards:
+        shards = ", ".join('"' + ",".join(ids) + '"' for ids in lsq_shards)
+        lsq = f"workers = {len(lsq_shards)}\nshards = [{shards}]\n"
     text = f"""# written by railgrip fleet run
 fleet = "{fleet}"
 
@@ -57,7 +65,7 @@ name = "kbf"
 
 [[service]]
 name = "lsq"
-
+{lsq}
 [[service]]
 name = "aggregator"
 args = ["--tracks", "{tracks}", "--snapshot", "{(out / "picture.json").resolve()}",
