@@ -82,6 +82,7 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
+import gc
 import logging
 import queue
 import re
@@ -603,6 +604,14 @@ class Service:
         self._abort = False
         if self.on_start is not None:
             self.engine.state = self.on_start(self.engine.state, self.ctx)
+        # Everything allocated so far (modules, numba and scipy internals, the loaded state:
+        # ~150 000 objects with the lsq chain loaded) lives as long as the process: frozen,
+        # out of the cyclic collector's sight, so that a full collection does not walk it
+        # (one took 49-53 ms in a process holding the lsq chain, measured, and would stall
+        # every frame queued behind it; in steady running they are rare, measured 0 in
+        # 10 000 frames).
+        gc.collect()
+        gc.freeze()
         self._worker = threading.Thread(target=self._work, name=f"{self.name}-worker", daemon=True)
         self._worker.start()
         self._subs = [bus.subscribe(k, self._on_sample) for k in self.inputs]
