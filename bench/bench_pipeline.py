@@ -31,7 +31,11 @@ and lsq-stage figures, a start-up transient: every train's 5 s window fills with
 second, and the first friction fit in a fresh lsq process makes the first call of the
 numba-compiled Polach loop (:mod:`railgrip.physics.contact`), which costs ~160 ms (cache
 load, measured) and holds up every estimate queued behind it (a ~200 ms burst at 6 s);
-``latency_adhesion_ms_p99_with_first`` and ``..._max_with_first`` keep them.
+``latency_adhesion_ms_p99_with_first`` and ``..._max_with_first`` keep them. The
+``latency_*`` figures of the result are those of the trial at ``TARGET_TRAINS`` (200, the
+issue's load) when it was kept in real time, else of the largest trial that was
+(``latency_at_trains`` says which); ``latency_at_max`` has those of the most loaded trial
+kept in real time, where queues are at their longest by construction.
 
 N is kept in real time with no loss when, in that trial:
 
@@ -101,6 +105,7 @@ import numpy as np  # noqa: E402
 from railgrip.estimation.chain import REPORT_EVERY_S  # noqa: E402
 
 FLEET = "bench"
+TARGET_TRAINS = 200  # the target load: the latencies are reported at it
 DURATION_S = 30.0  # [s] scenario length: every train runs (almost) all of it
 RATE_HZ = 100.0  # [Hz] sensor rate; frames of 10 samples
 TRAINS_PER_ROUTE = 20
@@ -110,13 +115,13 @@ MAX_TRAINS = 400
 #: step is the most expensive per frame (~0.35 ms of CPU), so one process would hold a core
 #: at ~270 trains and queue behind every burst before that
 LSQ_WORKERS = 2
-N_START = 25
+N_START = 100
 WARMUP_S = 2.0  # [s] frames published before this (from the first one) are not in latency
 TAIL_S = 5.0  # [s] the end of the replay where the backlog is judged
 TAIL_MEDIAN_MS = 100.0  # [ms]
 DRAIN_S = 5.0  # [s]
 ABORT_LAG_MS = 3000.0  # [ms]
-BUDGET_S = 240.0  # [s] of trials in the search
+BUDGET_S = 420.0  # [s] of trials in the search
 OFFLINE_TRAINS = 10
 #: samples between two adhesion estimates of a train (chain.REPORT_EVERY_S)
 REPORT_SAMPLES = round(REPORT_EVERY_S * RATE_HZ)
@@ -684,9 +689,23 @@ def run(budget_s: float = BUDGET_S, single: int | None = None, log=None) -> dict
             best, trials = search(fleet, budget_s, log)
     finally:
         shutil.rmtree(root, ignore_errors=True)
-    at = next((t for t in trials if t.n == best and t.realtime), None)
-    ref = at or min(trials, key=lambda t: t.n)
+    # latencies at the target load (TARGET_TRAINS) when it was kept in real time, else at the
+    # largest load that was; the most loaded passing trial's are under "latency_at_max"
+    passed = [t for t in trials if t.realtime]
+    at_target = [t for t in passed if t.n <= TARGET_TRAINS]
+    ref = (max(at_target, key=lambda t: t.n) if at_target
+           else min(passed or trials, key=lambda t: t.n))  # fmt: skip
     figs = ref.figures
+    top = max(passed, key=lambda t: t.n) if passed else ref
+    lat_keys = (
+        "latency_creep_ms_p50",
+        "latency_creep_ms_p99",
+        "latency_adhesion_ms_p50",
+        "latency_adhesion_ms_p99",
+        "latency_lsq_stage_ms_p50",
+        "latency_lsq_stage_ms_p99",
+    )
+    at_max = {"trains": top.n, **{k: top.figures.get(k) for k in lat_keys}}
     # the bottleneck: the pipeline process with the largest CPU per frame, in the first failure
     fail = min((t for t in trials if not t.realtime), key=lambda t: t.n, default=None)
     look = (fail or ref).figures
@@ -714,6 +733,7 @@ def run(budget_s: float = BUDGET_S, single: int | None = None, log=None) -> dict
         "latency_lsq_stage_ms_p50": figs.get("latency_lsq_stage_ms_p50"),
         "latency_lsq_stage_ms_p99": figs.get("latency_lsq_stage_ms_p99"),
         "latency_at_trains": ref.n,
+        "latency_at_max": at_max,
         "offline_train_s_per_s": offline_n,
         "offline_us_per_frame": off["offline_us_per_frame"],
         "trains_realtime_offline_equivalent": offline_n,
