@@ -130,6 +130,8 @@ REPORT_SAMPLES = round(REPORT_EVERY_S * RATE_HZ)
 #: loads a numba kernel)
 FIRST_SKIPPED = round(1.0 / REPORT_EVERY_S)
 STEADY_FROM_S = 8.0  # [s] into the replay: every train's 5 s lsq window has filled
+#: [s] into the replay: every train's synchronisation acquired (~7-13 s of running, measured)
+SYNCED_FROM_S = 15.0
 
 
 def _route_speed(r: int) -> float:
@@ -487,6 +489,7 @@ def _judge(fleet: Fleet, n: int, got, rows, polls, reasons: list[str], aborted: 
     missing_creep = 0 if aborted else expected - got_creep
     missing_adh = 0
     stage = []
+    stage_at: list[int] = []  # origin of each stage latency
     steady: list[tuple[int, float]] = []  # (origin, ms) past each train's first estimates
     for t in trains:
         a = sorted(adh[t])
@@ -506,6 +509,7 @@ def _judge(fleet: Fleet, n: int, got, rows, polls, reasons: list[str], aborted: 
         have = {o for _s, o, _ms in a}
         missing_adh += 0 if aborted else len(want - have)
         stage += [ms - lat_c[(t, o)] for _s, o, ms in a[FIRST_SKIPPED:] if (t, o) in lat_c]
+        stage_at += [o for _s, o, _ms in a[FIRST_SKIPPED:] if (t, o) in lat_c]
     if missing_creep:
         reasons.append(f"{missing_creep} of {expected} sensor frames gave no creep estimate")
     if creep_dup:
@@ -529,6 +533,9 @@ def _judge(fleet: Fleet, n: int, got, rows, polls, reasons: list[str], aborted: 
     a_first = [ms for o, ms in a_all if o >= warm]
     a_ms = [ms for o, ms in steady if o >= warm]
     a_tail = [ms for o, ms in a_all if o >= tail]
+    synced = t_first + round(SYNCED_FROM_S * 1e9)
+    c_synced = [ms for (_t, o), ms in lat_c.items() if o >= synced]
+    s_synced = [ms for o, ms in zip(stage_at, stage, strict=True) if o >= synced]
     tail_median = _pct(a_tail, 50)
     if not aborted and (tail_median is None or tail_median > TAIL_MEDIAN_MS):
         reasons.append(f"adhesion latency median over the last {TAIL_S:g} s "
@@ -560,6 +567,9 @@ def _judge(fleet: Fleet, n: int, got, rows, polls, reasons: list[str], aborted: 
         "latency_adhesion_ms_max_with_first": _pct(a_first, 100),
         "latency_lsq_stage_ms_p50": _pct(stage, 50),
         "latency_lsq_stage_ms_p99": _pct(stage, 99),
+        # the same from SYNCED_FROM_S on: every train synchronised, every track chunk fetched
+        "latency_creep_ms_p99_synced": _pct(c_synced, 99),
+        "latency_lsq_stage_ms_p99_synced": _pct(s_synced, 99),
         "latency_adhesion_ms_tail_p50": tail_median,
         # when the worst adhesion latencies happened: [s into the replay, ms]
         "latency_adhesion_worst": [
