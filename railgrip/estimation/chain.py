@@ -78,8 +78,21 @@ def initial_state(f: SteadyStateKBF, y_first: np.ndarray) -> np.ndarray:
 
 
 def warm_up() -> None:
-    """Load the numba-compiled kernels the estimator uses (the first call costs ~160 ms)."""
+    """Load the numba-compiled kernels the estimator uses, so that a fresh lsq process does
+    not stall its first frames on them (first calls, measured: the friction fit's ~170 ms,
+    the ring buffers, AR(2) poles, d(x) and the posterior 2-9 ms each)."""
+    from railgrip.estimation.classify import warm_up as warm_classifier
+    from railgrip.estimation.lsq import MovingAverage, SlidingLeastSquares, ar2_features
     from railgrip.estimation.mufit import fit_mu
+    from railgrip.physics.track import Track
 
     z = np.zeros(4)
     fit_mu(z, z, z, z, z, 20.0, z + 1.0, z + 1.0)
+    sls = SlidingLeastSquares(2, 3)
+    sls.push(np.ones((4, 2)), np.ones(4))
+    sls.push(np.ones((1, 2)), np.ones(1))
+    sls.solution()
+    MovingAverage(2).push_many(np.ones(3))
+    ar2_features(0.5, 0.1, 100.0)
+    Track("warm-up", 0.0, 1.0, np.zeros(3)).d_at(np.array([0.5]))
+    warm_classifier()

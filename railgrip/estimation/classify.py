@@ -152,6 +152,13 @@ def _qda(speeds, log_exc, means, covs, V, lx, phi, post):  # pragma: no cover - 
     return d2min
 
 
+def warm_up() -> None:
+    """Load the compiled posterior (:func:`_qda`) before the first window needs it."""
+    post = np.empty(1)
+    _qda(np.array([1.0, 2.0]), np.zeros((2, 2)), np.zeros((1, 2, 2, 1)), np.ones((1, 2, 2, 1, 1)),
+         1.5, 0.0, np.zeros(1), post)  # fmt: skip
+
+
 class Classifier:
     """Calibrated quadratic discriminant over one feature set (see the module docstring)."""
 
