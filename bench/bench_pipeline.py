@@ -302,6 +302,9 @@ def trial(fleet: Fleet, n: int, log=print) -> Trial:
     from services.fleetrun import free_port, write_pipeline
 
     fleet.ensure(n)
+    # the simulation has just written the recordings (~1.2 MB a train): flush them now, or the
+    # writeback runs during the trial (iowait seen at 50 %, load average 8, services stalled)
+    os.sync()
     work = Path(tempfile.mkdtemp(prefix=f"trial-{n}-", dir=fleet.root))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     write_pipeline(work, FLEET, endpoint, fleet.tracks, lsq_shards=lsq_shards(n))
