@@ -206,10 +206,6 @@ class Fleet:
 # --------------------------------------------------------------------------------------
 
 
-def _railgrip(*args: str) -> list[str]:
-    return [sys.executable, "-m", "railgrip.cli", *args]
-
-
 def _cpu_s(pids: list[int]) -> float | None:
     """User + system CPU time of live processes [s], summed (None if one is gone)."""
     total = 0.0
@@ -299,7 +295,7 @@ def trial(fleet: Fleet, n: int, log=print) -> Trial:
     """One run of ``n`` trains through the pipeline at real time (see the module docstring)."""
     from railgrip.io.bus import Bus, BusOptions
     from railgrip.io.keys import adhesion_key, creep_key
-    from services.fleetrun import free_port, write_pipeline
+    from services.fleetrun import free_port, railgrip_command, stop_pipeline, write_pipeline
 
     fleet.ensure(n)
     # the simulation has just written the recordings (~1.2 MB a train): flush them now, or the
@@ -313,7 +309,7 @@ def trial(fleet: Fleet, n: int, log=print) -> Trial:
     polls: list[dict] = []
     up = rep = None
     with open(work / "pipeline.log", "w") as plog:
-        up = subprocess.Popen(_railgrip("up", str(work / "pipeline.toml")), stdout=plog,
+        up = subprocess.Popen(railgrip_command("up", str(work / "pipeline.toml")), stdout=plog,
                               stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
         try:
             time.sleep(0.5)
@@ -348,7 +344,7 @@ def trial(fleet: Fleet, n: int, log=print) -> Trial:
                 load0 = os.getloadavg()[0]
                 prev_cpu, prev_t = dict(cpu0), t_rep
                 rep = subprocess.Popen(
-                    _railgrip("replay", *files, "--rate", "1", "--connect", endpoint,
+                    railgrip_command("replay", *files, "--rate", "1", "--connect", endpoint,
                               "--fleet", FLEET),
                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                 )  # fmt: skip
@@ -398,13 +394,7 @@ def trial(fleet: Fleet, n: int, log=print) -> Trial:
             if rep is not None and rep.poll() is None:  # an error on the way: stop replay
                 rep.kill()
                 rep.wait()
-            if up.poll() is None:
-                os.killpg(up.pid, signal.SIGINT)
-                try:
-                    up.wait(30)
-                except subprocess.TimeoutExpired:
-                    os.killpg(up.pid, signal.SIGKILL)
-                    up.wait()
+            stop_pipeline(up)
     res.figures = _judge(fleet, n, got, rows, polls, res.reasons, aborted is not None)
     fig = res.figures
     fig["replay_summary"] = out.strip().splitlines()[-1] if out.strip() else None

@@ -33,8 +33,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _railgrip(*args: str) -> list[str]:
+def railgrip_command(*args: str) -> list[str]:
+    """``railgrip ARGS`` as a command line for this interpreter."""
     return [sys.executable, "-m", "railgrip.cli", *args]
+
+
+def stop_pipeline(up: subprocess.Popen, grace_s: float = 30.0) -> None:
+    """Stop a ``railgrip up`` started with ``start_new_session=True``: SIGINT to its process
+    group (it stops its services in order), SIGKILL after ``grace_s``; reaps it."""
+    if up.poll() is not None:
+        return
+    os.killpg(up.pid, signal.SIGINT)
+    try:
+        up.wait(grace_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(up.pid, signal.SIGKILL)
+        up.wait()
 
 
 def write_pipeline(
@@ -174,7 +188,7 @@ def run_fleet(scenario: Path, out: Path, *, rate: float = 8.0, timeout_s: float 
     pipeline = write_pipeline(out, sc.fleet, endpoint)
     t0 = time.monotonic()
     with open(out / "pipeline.log", "w") as plog:
-        up = subprocess.Popen(_railgrip("up", str(pipeline)), stdout=plog,
+        up = subprocess.Popen(railgrip_command("up", str(pipeline)), stdout=plog,
                               stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
         stats = None
         try:
@@ -185,7 +199,7 @@ def run_fleet(scenario: Path, out: Path, *, rate: float = 8.0, timeout_s: float 
                 f"{len(sc.trains)} trains at {rate:g}x")  # fmt: skip
             files = sorted(str(p) for p in (out / "trains").glob("*.mcap"))
             rep = subprocess.run(
-                _railgrip("replay", *files, "--rate", str(rate), "--connect", endpoint,
+                railgrip_command("replay", *files, "--rate", str(rate), "--connect", endpoint,
                           "--fleet", sc.fleet),
                 stdout=subprocess.PIPE, stderr=None, text=True, timeout=timeout_s,
             )  # fmt: skip
@@ -197,12 +211,7 @@ def run_fleet(scenario: Path, out: Path, *, rate: float = 8.0, timeout_s: float 
         finally:
             if stats is not None:
                 stats.close()
-            if up.poll() is None:
-                os.killpg(up.pid, signal.SIGINT)
-                try:
-                    up.wait(30)
-                except subprocess.TimeoutExpired:
-                    os.killpg(up.pid, signal.SIGKILL)
+            stop_pipeline(up)
     wall = time.monotonic() - t0
     return finish(out, sc, segments, rows, wall, log)
 
