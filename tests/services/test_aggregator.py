@@ -35,6 +35,7 @@ from railgrip.physics.track import TrackSet, synthesize
 from services import aggregator
 from services.common import Engine
 from tests.conftest import wait_until
+from tests.services.wire import pack, wire
 
 FLEET = "t"
 ROUTES = {"r1": 1500.0, "r2": 1000.0}
@@ -213,14 +214,6 @@ def test_queries_by_key_expression_route_and_range(stream):
 # --------------------------------------------------------------------------------------
 # Bad input
 # --------------------------------------------------------------------------------------
-
-
-def wire(msg) -> dict:
-    return msgpack.unpackb(encode(msg), raw=False)
-
-
-def pack(d: dict) -> bytes:
-    return msgpack.packb(d, use_bin_type=True)
 
 
 def test_bad_inputs_are_rejected_with_their_reason_and_later_ones_processed(stream):

@@ -12,7 +12,6 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-import msgpack
 import numpy as np
 import pytest
 
@@ -24,6 +23,7 @@ from railgrip.io.messages import CreepEstimate, SensorFrame, decode, encode
 from railgrip.io.recording import RecordingReader
 from services import kbf
 from services.common import Engine
+from tests.services.wire import pack, wire
 
 REC = Path(__file__).resolve().parents[2] / "recordings"
 
@@ -62,14 +62,6 @@ def run_steps(frames, state=None):
 # --------------------------------------------------------------------------------------
 # Bad payloads (also used by tests/e2e/test_services_io.py)
 # --------------------------------------------------------------------------------------
-
-
-def wire(frame) -> dict:
-    return msgpack.unpackb(encode(frame), raw=False)
-
-
-def pack(d: dict) -> bytes:
-    return msgpack.packb(d, use_bin_type=True)
 
 
 def bad_payloads(frame: SensorFrame) -> dict[str, bytes]:

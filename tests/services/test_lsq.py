@@ -16,7 +16,6 @@ import dataclasses
 import json
 import math
 
-import msgpack
 import numpy as np
 import pytest
 
@@ -31,6 +30,7 @@ from railgrip.physics.track import TrackSet
 from railgrip.reproduce.runs import X_START_M, Case, case_track, run_cases
 from services import lsq
 from services.common import Engine
+from tests.services.wire import pack, wire
 
 FLEET = "t"
 OFFSET_M = 7.0  # [m] odometry offset of the simulated trains
@@ -174,14 +174,6 @@ def test_no_track_runs_the_ar2_estimator_only(sim):
 # --------------------------------------------------------------------------------------
 # Bad input
 # --------------------------------------------------------------------------------------
-
-
-def wire(msg) -> dict:
-    return msgpack.unpackb(encode(msg), raw=False)
-
-
-def pack(d: dict) -> bytes:
-    return msgpack.packb(d, use_bin_type=True)
 
 
 def bad_payloads(m: CreepEstimate) -> dict[str, bytes]:

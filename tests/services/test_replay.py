@@ -21,6 +21,7 @@ from railgrip.io.recording import RecordingReader, RecordingWriter
 from services import replay
 from services.common import SeqTracker, Service
 from tests.conftest import wait_until
+from tests.services.wire import wire
 
 REC = Path(__file__).resolve().parents[2] / "recordings"
 DRY, VLOW = REC / "dry_full.mcap", REC / "vlow_full.mcap"
@@ -152,10 +153,6 @@ def write_payloads(path: Path, payloads: list[bytes]) -> str:
         for i, p in enumerate(payloads):
             w.write_encoded(topic, SensorFrame, p, 1_000_000_000 + i * 100_000_000)
     return topic
-
-
-def wire(msg) -> dict:
-    return msgpack.unpackb(encode(msg), raw=False)
 
 
 def test_a_bad_header_stops_replay_naming_the_file_after_the_good_frames(tmp_path, state):

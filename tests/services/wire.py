@@ -1,0 +1,15 @@
+"""A message's msgpack map and back, for tests that build bad payloads by editing it."""
+
+import msgpack
+
+from railgrip.io.messages import encode
+
+
+def wire(msg) -> dict:
+    """The msgpack map ``messages.encode`` puts on the bus for ``msg``."""
+    return msgpack.unpackb(encode(msg), raw=False)
+
+
+def pack(d: dict) -> bytes:
+    """A (possibly edited) map as a payload."""
+    return msgpack.packb(d, use_bin_type=True)
