@@ -92,7 +92,7 @@ class EstimatorConfig:
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.type == "bool":
+            if isinstance(f.default, bool):  # a switch, not a number
                 continue
             ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
             positive = f.name not in ("sync_lag_s", "report_every_s")
@@ -151,16 +151,12 @@ class _Ring:
 
     def column_range(self, col: int, last: int) -> tuple[float, float]:
         """(min, max) of column ``col`` over the newest ``last`` rows, without reordering."""
-        if last >= self.count:
-            c = self.buf[: self.count, col]
-            return float(c.min()), float(c.max())
-        i = self.head - last  # the newest rows: [head - last, head) around the ring
+        i = self.head - min(last, self.count)  # the newest rows: [head - last, head) around
         if i >= 0:
-            c = self.buf[i : self.head, col]
-            return float(c.min()), float(c.max())
-        a, b = self.buf[i:, col], self.buf[: self.head, col]
-        return (float(min(a.min(), b.min())) if b.size else float(a.min()),
-                float(max(a.max(), b.max())) if b.size else float(a.max()))  # fmt: skip
+            parts = [self.buf[i : self.head, col]]
+        else:
+            parts = [c for c in (self.buf[i:, col], self.buf[: self.head, col]) if c.size]
+        return min(float(c.min()) for c in parts), max(float(c.max()) for c in parts)
 
 
 class _FineTracker:
