@@ -383,16 +383,6 @@ def _route_arg(text: str) -> tuple[str, float]:
     return rid, v
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return v
-
-
 def route_lengths(tracks: list[Path], routes: list[tuple[str, float]]) -> dict[str, float]:
     """Route lengths [m] from track files and ``ID=LENGTH`` pairs (those win)."""
     from railgrip.physics.track import load
@@ -410,6 +400,7 @@ def route_lengths(tracks: list[Path], routes: list[tuple[str, float]]) -> dict[s
 
 def configure(parser: argparse.ArgumentParser) -> None:
     from railgrip.io.bus import add_bus_arguments
+    from services.common import number_arg
 
     parser.add_argument(
         "--tracks",
@@ -429,7 +420,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="a route and its length [m], repeatable (adds to / overrides --tracks)",
     )
     parser.add_argument(
-        "--segment-m", type=_positive, default=50.0, metavar="M", help="segment length [m]"
+        "--segment-m",
+        type=number_arg("a number"),
+        default=50.0,
+        metavar="M",
+        help="segment length [m]",
     )
     parser.add_argument(
         "--snapshot",
@@ -441,7 +436,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--snapshot-interval",
         metavar="S",
-        type=_positive,
+        type=number_arg("a number"),
         default=2.0,
         help="seconds between two snapshot writes (only if the picture changed since the last)",
     )

@@ -84,6 +84,7 @@ import collections
 import contextlib
 import gc
 import logging
+import math
 import queue
 import re
 import signal
@@ -788,6 +789,28 @@ class Service:
             self._bus.put(self.stats_key, encode(self.engine.snapshot(advance=True)), block=False)
         except Exception as exc:
             self.log.warning("cannot publish stats: %s", exc)
+
+
+def number_arg(what: str, *, minimum: float = 0.0, inclusive: bool = False, cast=float):
+    """An argparse ``type`` for a finite number (``cast`` of the text) above ``minimum``
+    (or at least it, with ``inclusive``); ``what`` names it in the error, e.g. "seconds".
+
+    >>> number_arg("seconds")("2.5")
+    2.5
+    """
+
+    def parse(text: str):
+        try:
+            v = cast(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        ok = math.isfinite(v) and (v >= minimum if inclusive else v > minimum)
+        if not ok:
+            bound = f"{'>=' if inclusive else '>'} {minimum:g}"
+            raise argparse.ArgumentTypeError(f"must be a finite number {bound}, got {text!r}")
+        return v
+
+    return parse
 
 
 def parse_trains(text: str) -> list[str]:

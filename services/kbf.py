@@ -271,19 +271,9 @@ def inputs(fleet: str, trains: list[str], keys: list[str] | None) -> list[str]:
     return [sensors_key(fleet, t) for t in trains]
 
 
-def _batch(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of frames, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return v
-
-
 def configure(parser: argparse.ArgumentParser) -> None:
     from railgrip.io.bus import add_bus_arguments
-    from services.common import add_trains_argument
+    from services.common import add_trains_argument, number_arg
 
     add_bus_arguments(parser)
     add_trains_argument(parser)
@@ -297,7 +287,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--batch",
-        type=_batch,
+        type=number_arg("a number of frames", minimum=1, inclusive=True, cast=int),
         default=DEFAULT_BATCH,
         metavar="N",
         help="most frames filtered in one batch while input is queued (1: frame by frame)",

@@ -70,7 +70,6 @@ from __future__ import annotations
 import argparse
 import collections
 import json
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -254,19 +253,9 @@ def load_sync(path: Path) -> dict[tuple[str, str], dict]:
 # --------------------------------------------------------------------------------------
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return v
-
-
 def configure(parser: argparse.ArgumentParser) -> None:
     from railgrip.io.bus import add_bus_arguments
-    from services.common import add_trains_argument
+    from services.common import add_trains_argument, number_arg
 
     add_trains_argument(parser)
     g = parser.add_mutually_exclusive_group()
@@ -294,7 +283,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--state-interval",
         metavar="S",
-        type=_positive,
+        type=number_arg("a number of seconds"),
         default=2.0,
         help="seconds between two writes of the --state file",
     )

@@ -354,33 +354,18 @@ def tick(state: ReplayState, _now_ns: int):
 # --------------------------------------------------------------------------------------
 
 
-def _rate(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a rate factor, got {text!r}") from None
-    if not (v > 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return v
-
-
-def _seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not (v >= 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0, got {text!r}")
-    return v
-
-
 def configure(parser: argparse.ArgumentParser) -> None:
     from railgrip.io.bus import add_bus_arguments
-    from services.common import add_trains_argument
+    from services.common import add_trains_argument, number_arg
 
     parser.add_argument("files", nargs="+", metavar="FILE", type=Path, help="MCAP recordings")
     pace = parser.add_mutually_exclusive_group()
-    pace.add_argument("--rate", type=_rate, default=1.0, help="rate factor against real time")
+    pace.add_argument(
+        "--rate",
+        type=number_arg("a rate factor"),
+        default=1.0,
+        help="rate factor against real time",
+    )
     pace.add_argument(
         "--realtime", action="store_const", dest="rate", const=1.0, help="same as --rate 1"
     )
@@ -393,7 +378,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--loop", action="store_true", help="play again until stopped")
     parser.add_argument(
-        "--start", type=_seconds, default=0.0, metavar="S", help="skip the first S seconds"
+        "--start",
+        type=number_arg("seconds", inclusive=True),
+        default=0.0,
+        metavar="S",
+        help="skip the first S seconds",
     )
     parser.add_argument("--truth", action="store_true", help="also publish the truth frames")
     parser.add_argument(
@@ -405,7 +394,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "(liveliness token), repeatable, e.g. --wait-for kbf",
     )
     parser.add_argument(
-        "--wait-timeout", type=_seconds, default=30.0, metavar="S", help="for --wait-for"
+        "--wait-timeout",
+        type=number_arg("seconds", inclusive=True),
+        default=30.0,
+        metavar="S",
+        help="for --wait-for",
     )
     add_trains_argument(parser)
     add_bus_arguments(parser)
