@@ -99,7 +99,11 @@ def test_paper_tuning_is_eq_31_32():
 def test_any_positive_tuning_gives_a_stable_filter(qd, qf, r, rate):
     f = kbf.design_filter(tuning=kbf.KBFTuning(qd, qf, r), rate_hz=rate)
     assert kbf.riccati_residual(f.model, f.tuning, f.P) < 1e-7
-    assert np.linalg.eigvalsh(f.P).min() > 0
+    # positive definite, judged on P scaled to a unit diagonal: with qd = 1e-4, qf = 9e11,
+    # r = 1e-12 its eigenvalues span 1e-8..4e7 (condition 8e15), and the smallest unscaled
+    # one comes out as -7.6e-9, rounding noise, while the scaled P's smallest is 0.30
+    d = np.sqrt(np.diag(f.P))
+    assert np.linalg.eigvalsh(f.P / np.outer(d, d)).min() > 0
     assert np.abs(np.linalg.eigvals(f.Phi)).max() < 1
 
 
