@@ -82,7 +82,13 @@ def warm_up() -> None:
     not stall its first frames on them (first calls, measured: the friction fit's ~170 ms,
     the ring buffers, AR(2) poles, d(x) and the posterior 2-9 ms each)."""
     from railgrip.estimation.classify import warm_up as warm_classifier
-    from railgrip.estimation.lsq import MovingAverage, SlidingLeastSquares, ar2_features
+    from railgrip.estimation.lsq import (
+        AR2Window,
+        GreyBoxWindow,
+        MovingAverage,
+        SlidingLeastSquares,
+        ar2_features,
+    )
     from railgrip.estimation.mufit import fit_mu
     from railgrip.physics.track import Track
 
@@ -94,5 +100,8 @@ def warm_up() -> None:
     sls.solution()
     MovingAverage(2).push_many(np.ones(3))
     ar2_features(0.5, 0.1, 100.0)
+    r = np.arange(1.0, 5.0)
+    AR2Window(window=3, average=2).push(r)
+    GreyBoxWindow.from_setup(window=3, average=2).push(r, r, r, r, r, r, z, 20.0 + r)
     Track("warm-up", 0.0, 1.0, np.zeros(3)).d_at(np.array([0.5]))
     warm_classifier()

@@ -33,10 +33,15 @@ Solving equilibrates the normal matrix by its diagonal,
 columns of very different scale (forces ~1e4 N beside displacements ~1e-3 m) harmless; the
 reported condition number is that of the equilibrated normal matrix (= cond(X D^-1/2)^2).
 
-The ring-buffer updates (:func:`_sls_push`, :func:`_ma_push`) and the AR(2) zero and poles
-(:func:`_ar2_one`) are numba-compiled: the lsq service runs them for every 10-row frame of
-every train, where numpy's per-call overhead (~1 us a call, dozens of calls a frame) was
-most of the cost. No batched (train-axis) form: frames of different trains arrive at
+The ring-buffer updates (:func:`_sls_push`, :func:`_ma_push`), the 2-parameter solve
+(:func:`_solve_2x2`, :func:`_solution_2`) and the AR(2) zero and poles (:func:`_ar2_one`) are
+numba-compiled, and :meth:`AR2Window.push` and :meth:`GreyBoxWindow.push` are one compiled
+call per frame each (:func:`_ar2_frame`, :func:`_greybox_frame`: rows, window, solution,
+features, second averages): the lsq service runs them for every 10-row frame of every
+train, where numpy's per-call overhead (~1 us a call, dozens of calls a frame) was most of
+the cost (measured on demo.toml in memory: the two windows 34 + 46 us a frame as numpy
+and scalar kernels, the estimator 182 -> 141 us a frame as one call each, the same
+outputs bit for bit). No batched (train-axis) form: frames of different trains arrive at
 different times on the bus (bench/bench_lsq.py).
 """
 
@@ -119,11 +124,21 @@ def _solve_small(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, str]:
         return np.zeros(1), math.inf, "lstsq"
     (a, c), (_, e) = A.tolist()
     r0, r1 = b.tolist()
-    return _solve_2x2(a, c, e, r0, r1)
+    return _solve_2x2_py(a, c, e, r0, r1)
 
 
-def _solve_2x2(a: float, c: float, e: float, r0: float, r1: float):
-    """Equilibrated closed-form solve of [[a, c], [c, e]] theta = [r0, r1]."""
+def _solve_2x2_py(a: float, c: float, e: float, r0: float, r1: float):
+    """:func:`_solve_2x2` as ``(theta (2,), cond, method)``."""
+    t0, t1, cond, closed = _solve_2x2(a, c, e, r0, r1)
+    return np.array([t0, t1]), cond, "closed" if closed else "lstsq"
+
+
+@numba.njit(cache=True)
+def _solve_2x2(a, c, e, r0, r1):  # pragma: no cover - compiled
+    """Equilibrated solve of [[a, c], [c, e]] theta = [r0, r1] -> (t0, t1, cond, closed).
+
+    Closed form when both diagonals are positive and cond <= COND_LIMIT; otherwise the
+    general path's minimum-norm solution (lstsq of the equilibrated system, cond inf)."""
     if a > 0.0 and e > 0.0:
         s0 = 1.0 / math.sqrt(a)
         s1 = 1.0 / math.sqrt(e)
@@ -133,19 +148,35 @@ def _solve_2x2(a: float, c: float, e: float, r0: float, r1: float):
         if cond <= COND_LIMIT:
             z0, z1 = r0 * s0, r1 * s1
             det = 1.0 - rho * rho
-            return (
-                np.array([(z0 - rho * z1) / det * s0, (z1 - rho * z0) / det * s1]),
-                cond,
-                "closed",
-            )
-    # Singular: fall back to the general path's minimum-norm solution.
-    A = np.array([[a, c], [c, e]])
-    b = np.array([r0, r1])
-    dg = np.array([a, e])
-    s = np.where(dg > 0.0, 1.0 / np.sqrt(np.where(dg > 0.0, dg, 1.0)), 0.0)
-    As = A * s[:, None] * s[None, :]
-    z = np.linalg.lstsq(As, b * s, rcond=1.0 / COND_LIMIT)[0]
-    return z * s, math.inf, "lstsq"
+            return (z0 - rho * z1) / det * s0, (z1 - rho * z0) / det * s1, cond, True
+    # Singular: the general path's minimum-norm solution.
+    s0 = 1.0 / math.sqrt(a) if a > 0.0 else 0.0
+    s1 = 1.0 / math.sqrt(e) if e > 0.0 else 0.0
+    As = np.empty((2, 2))
+    As[0, 0] = a * s0 * s0
+    As[0, 1] = c * s0 * s1
+    As[1, 0] = c * s1 * s0
+    As[1, 1] = e * s1 * s1
+    bs = np.empty(2)
+    bs[0] = r0 * s0
+    bs[1] = r1 * s1
+    z = np.linalg.lstsq(As, bs, rcond=1.0 / COND_LIMIT)[0]
+    return z[0] * s0, z[1] * s1, math.inf, False
+
+
+@numba.njit(cache=True)
+def _solution_2(G, n):  # pragma: no cover - compiled
+    """(t0, t1, cond, closed, rss, r2) of a p = 2 window from its Gram matrix G (4 x 4)."""
+    a, c, r0 = G[0, 0], G[0, 1], G[0, 2]
+    e, r1 = G[1, 1], G[1, 2]
+    yty, ysum = G[2, 2], G[2, 3]
+    t0, t1, cond, closed = _solve_2x2(a, c, e, r0, r1)
+    # r^T r = y^T y - 2 theta^T X^T y + theta^T X^T X theta (eq. B1 summed)
+    rss = max(yty - 2.0 * (t0 * r0 + t1 * r1) + (t0 * (a * t0 + c * t1) + t1 * (c * t0 + e * t1)),
+              0.0)  # fmt: skip
+    tss = yty - ysum * ysum / n
+    r2 = 1.0 - rss / tss if tss > 0.0 else math.nan
+    return t0, t1, cond, closed, rss, r2
 
 
 # --------------------------------------------------------------------------------------
@@ -249,6 +280,35 @@ def _ma_push(v, ok, head, filled, since, total, count, values, resum_every):  # 
     return head, filled, since, total, count
 
 
+@numba.njit(cache=True)
+def _sls_push_st(Z, G, st, X, y, resum_every):  # pragma: no cover - compiled
+    """:func:`_sls_push` on a ring whose scalars live in ``st`` = [head, n, since] (int64,
+    updated in place); returns (ok, resummed). No rows: nothing changes."""
+    if X.shape[0] == 0:
+        return True, False
+    ok, head, n, since, resummed = _sls_push(Z, G, st[0], st[1], st[2], X, y, resum_every)
+    st[0], st[1], st[2] = head, n, since
+    return ok, resummed
+
+
+@numba.njit(cache=True)
+def _ma_push_st(v, ok, st, tot, values, resum_every):  # pragma: no cover - compiled
+    """:func:`_ma_push` on a ring whose scalars live in ``st`` = [head, filled, since, count]
+    (int64) and ``tot`` = [sum] (updated in place); returns the mean (NaN when empty)."""
+    if values.shape[0]:
+        head, filled, since, total, count = _ma_push(v, ok, st[0], st[1], st[2], tot[0], st[3],
+                                                     values, resum_every)  # fmt: skip
+        st[0], st[1], st[2], st[3] = head, filled, since, count
+        tot[0] = total
+    return tot[0] / st[3] if st[3] else math.nan
+
+
+@numba.njit(cache=True)
+def _ma_hold_st(v, ok, st, tot, value, count, resum_every):  # pragma: no cover - compiled
+    """Push ``value`` held for ``count`` slots (:meth:`MovingAverage.push`)."""
+    return _ma_push_st(v, ok, st, tot, np.full(count, value), resum_every)
+
+
 @dataclass(frozen=True)
 class LsqSolution:
     """One sliding-window least-squares solution.
@@ -333,9 +393,7 @@ class SlidingLeastSquares:
         p = self.n_params
         self._Z = np.zeros((self.window, p + 2))
         self._G = np.zeros((p + 2, p + 2))
-        self._head = 0
-        self._n = 0
-        self._since_resum = 0
+        self._st = np.zeros(3, dtype=np.int64)  # ring head, rows held, rows since the re-sum
         self.rows_pushed = 0
         self.resums = 0
 
@@ -343,12 +401,12 @@ class SlidingLeastSquares:
     @property
     def n_rows(self) -> int:
         """Rows currently in the window."""
-        return self._n
+        return int(self._st[1])
 
     @property
     def full(self) -> bool:
         """True once the window holds ``window`` rows."""
-        return self._n == self.window
+        return self.n_rows == self.window
 
     @property
     def XtX(self) -> np.ndarray:
@@ -364,8 +422,8 @@ class SlidingLeastSquares:
 
     def window_rows(self) -> tuple[np.ndarray, np.ndarray]:
         """The rows in the window, oldest first: ``(X (n, p), y (n,))`` (copies)."""
-        p, n, w = self.n_params, self._n, self.window
-        idx = (self._head - n + np.arange(n)) % w
+        p, n, w = self.n_params, self.n_rows, self.window
+        idx = (int(self._st[0]) - n + np.arange(n)) % w
         Z = self._Z[idx]
         return Z[:, :p], Z[:, p]
 
@@ -373,9 +431,7 @@ class SlidingLeastSquares:
         """Empty the window."""
         self._Z[:] = 0.0
         self._G[:] = 0.0
-        self._head = 0
-        self._n = 0
-        self._since_resum = 0
+        self._st[:] = 0
 
     # -- updates ------------------------------------------------------------------------
     def push(self, X_rows, y_rows) -> None:
@@ -399,9 +455,7 @@ class SlidingLeastSquares:
         if m == 0:
             return
         # a non-finite row would poison the sums until the next re-sum: refuse the frame
-        ok, self._head, self._n, self._since_resum, resummed = _sls_push(
-            self._Z, self._G, self._head, self._n, self._since_resum, X, y, self.resum_every
-        )
+        ok, resummed = _sls_push_st(self._Z, self._G, self._st, X, y, self.resum_every)
         if not ok:
             raise ParameterError(
                 "push got NaN or inf in a frame; drop the non-finite rows before pushing"
@@ -412,33 +466,30 @@ class SlidingLeastSquares:
     # -- solutions ----------------------------------------------------------------------
     def solve(self) -> np.ndarray | None:
         """Parameters theta (p,) of the current window, or None before ``min_rows`` rows."""
-        if self._n < self.min_rows:
+        if self.n_rows < self.min_rows:
             return None
         p = self.n_params
         if p == 2:
             (a, c, r0, _), (_, e, r1, _) = self._G[:2].tolist()
-            return _solve_2x2(a, c, e, r0, r1)[0]
+            return _solve_2x2_py(a, c, e, r0, r1)[0]
         return solve_normal(self._G[:p, :p], self._G[:p, p])[0]
 
     def solution(self) -> LsqSolution | None:
         """Parameters with diagnostics (:class:`LsqSolution`), or None before ``min_rows``."""
-        if self._n < self.min_rows:
+        n = self.n_rows
+        if n < self.min_rows:
             return None
         p = self.n_params
         G = self._G
-        n = self._n
-        if p == 2:  # the AR(2) and grey-box case, in scalars (one conversion of G)
-            (a, c, r0, _), (_, e, r1, _), (_, _, yty, ysum) = G[:3].tolist()
-            theta, cond, method = _solve_2x2(a, c, e, r0, r1)
-            t0, t1 = theta.tolist()
-            rss = max(yty - 2.0 * (t0 * r0 + t1 * r1)
-                      + (t0 * (a * t0 + c * t1) + t1 * (c * t0 + e * t1)), 0.0)  # fmt: skip
-        else:
-            XtX, Xty = G[:p, :p], G[:p, p]
-            theta, cond, method = solve_normal(XtX, Xty)
-            yty, ysum = float(G[p, p]), float(G[p, p + 1])
-            # r^T r = y^T y - 2 theta^T X^T y + theta^T X^T X theta (eq. B1 summed)
-            rss = max(yty - 2.0 * float(theta @ Xty) + float(theta @ XtX @ theta), 0.0)
+        if p == 2:  # the AR(2) and grey-box case, compiled
+            t0, t1, cond, closed, rss, r2 = _solution_2(G, n)
+            return LsqSolution(np.array([t0, t1]), cond, n, rss, r2,
+                               "closed" if closed else "lstsq")  # fmt: skip
+        XtX, Xty = G[:p, :p], G[:p, p]
+        theta, cond, method = solve_normal(XtX, Xty)
+        yty, ysum = float(G[p, p]), float(G[p, p + 1])
+        # r^T r = y^T y - 2 theta^T X^T y + theta^T X^T X theta (eq. B1 summed)
+        rss = max(yty - 2.0 * float(theta @ Xty) + float(theta @ XtX @ theta), 0.0)
         tss = yty - ysum * ysum / n
         r2 = 1.0 - rss / tss if tss > 0.0 else math.nan
         return LsqSolution(theta, cond, n, rss, r2, method)
@@ -476,36 +527,35 @@ class MovingAverage:
         )
         self._v = np.zeros(self.window)
         self._ok = np.zeros(self.window, dtype=bool)
-        self._sum = 0.0
-        self._count = 0
-        self._filled = 0
-        self._head = 0
-        self._since_resum = 0
+        self._st = np.zeros(4, dtype=np.int64)  # head, slots filled, since the re-sum, valid
+        self._tot = np.zeros(1)  # sum of the valid values held
 
     @property
     def count(self) -> int:
         """Valid values currently held."""
-        return self._count
+        return int(self._st[3])
 
     @property
     def size(self) -> int:
         """Slots currently filled (valid or not), at most ``window``."""
-        return self._filled
+        return int(self._st[1])
 
     @property
     def value(self) -> float:
         """Mean of the valid values held; NaN when there are none."""
-        return self._sum / self._count if self._count else math.nan
+        n = self.count
+        return float(self._tot[0]) / n if n else math.nan
 
     def reset(self) -> None:
         """Forget everything."""
         self._v[:] = 0.0
         self._ok[:] = False
-        self._sum = 0.0
-        self._count = 0
-        self._filled = 0
-        self._head = 0
-        self._since_resum = 0
+        self._st[:] = 0
+        self._tot[:] = 0.0
+
+    def _args(self):
+        """The ring's arrays, as the compiled kernels take them."""
+        return self._v, self._ok, self._st, self._tot
 
     def push(self, value, count: int = 1) -> float:
         """Push one value, held for ``count`` slots (zero-order hold), and return the mean.
@@ -515,17 +565,12 @@ class MovingAverage:
         """
         count = _check_int("count", count, 0)
         v = math.nan if value is None else float(value)
-        return self.push_many(np.full(count, v))
+        return _ma_hold_st(*self._args(), v, count, self.resum_every)
 
     def push_many(self, values) -> float:
         """Push values oldest first (None/NaN are invalid) and return the mean."""
         a = np.asarray(values, dtype=float).ravel()
-        if a.shape[0]:
-            (self._head, self._filled, self._since_resum, self._sum,
-             self._count) = _ma_push(self._v, self._ok, self._head, self._filled,
-                                     self._since_resum, self._sum, self._count, a,
-                                     self.resum_every)  # fmt: skip
-        return self.value
+        return _ma_push_st(*self._args(), a, self.resum_every)
 
 
 # --------------------------------------------------------------------------------------
@@ -628,6 +673,56 @@ def _ar2_one(t1, t2, fs):  # pragma: no cover - compiled
     return z0, wn, zeta, radius, is_real
 
 
+@numba.njit(cache=True)
+def _ar2_frame(f, hist, gap, Z, G, st, resum, min_rows, fs, avg_v, avg_ok, avg_st, avg_tot,
+               avg_resum, out):  # fmt: skip  # pragma: no cover - compiled
+    """One frame of :meth:`AR2Window.push`: rows, window, features, second averages.
+
+    ``hist`` holds the carried samples (length 0-2); ``avg_*`` stack the rings of the three
+    moving averages (z0, pole frequency, damping; the scalars as in :func:`_ma_push_st`).
+    Returns the new carried samples; ``out`` gets [answered, theta1, theta2, cond, n_rows,
+    z0, pole_freq_hz, pole_damping, pole_radius, poles_real, z0_avg, pole_freq_hz_avg,
+    pole_damping_avg, n_avg] (answered 0: the window is not yet filled, the rest unset).
+    """
+    m = f.shape[0]
+    if gap:
+        sq = f.copy()
+    else:
+        sq = np.empty(hist.shape[0] + m)
+        sq[: hist.shape[0]] = hist
+        sq[hist.shape[0] :] = f
+    k = sq.shape[0]
+    if k >= 3:
+        X = np.empty((k - 2, 2))
+        y = np.empty(k - 2)
+        r = 0
+        for i in range(k - 2):  # rows that would use a non-finite sample are not formed
+            a, b, c = sq[i], sq[i + 1], sq[i + 2]
+            if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
+                X[r, 0] = b
+                X[r, 1] = a
+                y[r] = c
+                r += 1
+        _sls_push_st(Z, G, st, X[:r], y[:r], resum)
+    new_hist = sq[max(0, k - 2) :].copy()
+    n = st[1]
+    if n < min_rows:
+        out[0] = 0.0
+        return new_hist
+    t1, t2, cond, _closed, _rss, _r2 = _solution_2(G, n)
+    z0, wn, zeta, radius, is_real = _ar2_one(t1, t2, fs)
+    freq = wn / (2.0 * math.pi)
+    hold = max(m, 1)
+    out[0] = 1.0
+    out[1], out[2], out[3], out[4] = t1, t2, cond, n
+    out[5], out[6], out[7], out[8], out[9] = z0, freq, zeta, radius, 1.0 if is_real else 0.0
+    for j, val in enumerate((z0, freq, zeta)):
+        out[10 + j] = _ma_hold_st(avg_v[j], avg_ok[j], avg_st[j], avg_tot[j:j + 1], val, hold,
+                                  avg_resum)  # fmt: skip
+    out[13] = avg_st[0, 3]
+    return new_hist
+
+
 #: Features of :class:`AR2Window` that are also given as a second moving average.
 AR2_AVERAGED = ("z0", "pole_freq_hz", "pole_damping")
 
@@ -668,14 +763,21 @@ class AR2Window:
             raise ParameterError(f"rate_hz must be a finite positive number, got {rate_hz!r}")
         self.rate_hz = float(rate_hz)
         self.lsq = SlidingLeastSquares(2, window, min_rows=min_rows)
-        self.averages = {k: MovingAverage(average) for k in AR2_AVERAGED}
+        self.average = _check_int("average", average, 1)
+        # the rings of the AR2_AVERAGED moving averages, stacked (MovingAverage's layout)
+        k = len(AR2_AVERAGED)
+        self._avg_v = np.zeros((k, self.average))
+        self._avg_ok = np.zeros((k, self.average), dtype=bool)
+        self._avg_st = np.zeros((k, 4), dtype=np.int64)
+        self._avg_tot = np.zeros(k)
         self._hist = np.empty(0)
+        self._out = np.empty(14)
 
     def reset(self) -> None:
         """Forget the window, the averages and the carried samples."""
         self.lsq.reset()
-        for a in self.averages.values():
-            a.reset()
+        for a in (self._avg_v, self._avg_ok, self._avg_st, self._avg_tot):
+            a[:] = 0
         self._hist = np.empty(0)
 
     def push(self, F, *, gap: bool = False) -> dict | None:
@@ -695,29 +797,20 @@ class AR2Window:
             of ``z0``, ``pole_freq_hz``, ``pole_damping``, ``<name>_avg`` (second moving
             average over ``average`` samples) and ``n_avg`` (valid samples in it).
         """
-        f = np.asarray(F, dtype=float).ravel()
-        m = f.shape[0]
-        s = f if gap else np.concatenate([self._hist, f])
-        if s.shape[0] >= 3:
-            X = np.empty((s.shape[0] - 2, 2))
-            X[:, 0] = s[1:-1]
-            X[:, 1] = s[:-2]
-            y = s[2:]
-            if not np.isfinite(s).all():  # rows that would use a non-finite sample go
-                good = np.isfinite(y) & np.isfinite(X).all(axis=1)
-                X, y = X[good], y[good]
-            self.lsq.push(X, y)
-        self._hist = s[-2:].copy()
-        sol = self.lsq.solution()
-        if sol is None:
+        f = np.ascontiguousarray(F, dtype=float).ravel()
+        w, o = self.lsq, self._out
+        self._hist = _ar2_frame(f, self._hist, bool(gap), w._Z, w._G, w._st, w.resum_every,
+                                w.min_rows, self.rate_hz, self._avg_v, self._avg_ok,
+                                self._avg_st, self._avg_tot, self.average, o)  # fmt: skip
+        if not o[0]:
             return None
-        out = ar2_features(sol.theta[0], sol.theta[1], self.rate_hz)
-        out["cond"] = sol.cond
-        out["n_rows"] = sol.n_rows
-        for k, avg in self.averages.items():
-            out[k + "_avg"] = avg.push(out[k], count=max(m, 1))
-        out["n_avg"] = self.averages["z0"].count
-        return out
+        (_, t1, t2, cond, n_rows, z0, freq, zeta, radius, is_real, z0_avg, freq_avg,
+         zeta_avg, n_avg) = o.tolist()  # fmt: skip
+        return {"theta1": t1, "theta2": t2, "z0": z0, "pole_freq_hz": freq,
+                "pole_damping": zeta, "pole_radius": radius, "poles_real": bool(is_real),
+                "cond": cond, "n_rows": int(n_rows), "z0_avg": z0_avg,
+                "pole_freq_hz_avg": freq_avg, "pole_damping_avg": zeta_avg,
+                "n_avg": int(n_avg)}  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------
@@ -772,18 +865,83 @@ def greybox_parts(theta_F, theta_M, V: float, r0: float, l: float, conicity: flo
     """
     th_a, th_b = (float(v) for v in theta_F)
     th_c, th_d = (float(v) for v in theta_M)
+    parts = _greybox_parts(th_a, th_b, th_c, th_d, float(V), float(r0), float(l), float(conicity))
+    return dict(zip(GREYBOX_PARTS, parts, strict=True))
+
+
+#: Keys of :func:`greybox_parts`, in the order of :func:`_greybox_parts`.
+GREYBOX_PARTS = ("f11a", "f11b", "f11", "f22a", "f22b", "f22")
+
+
+@numba.njit(cache=True)
+def _greybox_parts(th_a, th_b, th_c, th_d, V, r0, l, conicity):  # pragma: no cover - compiled
+    """(f11a, f11b, f11, f22a, f22b, f22) [N] of :func:`greybox_parts`."""
     f22a = th_a / 2.0  # eq. 42
     f22b = th_b * V / 2.0  # eq. 42, sign corrected
     f11a = -th_c * r0 / (2.0 * l * conicity)  # eq. 40
     f11b = -th_d * V / (2.0 * l * l)  # eq. 40
-    return {
-        "f11a": f11a,
-        "f11b": f11b,
-        "f11": 0.5 * (f11a + f11b),  # eq. 41
-        "f22a": f22a,
-        "f22b": f22b,
-        "f22": 0.5 * (f22a + f22b),  # eq. 43
-    }
+    return f11a, f11b, 0.5 * (f11a + f11b), f22a, f22b, 0.5 * (f22a + f22b)  # eq. 41, 43
+
+
+@numba.njit(cache=True)
+def _greybox_frame(S, min_speed, speed_normalised, ZF, GF, stF, ZM, GM, stM, resum, min_rows,
+                   sp_v, sp_ok, sp_st, sp_tot, sp_resum, avg_v, avg_ok, avg_st, avg_tot,
+                   avg_resum, r0, l, conicity, out):  # fmt: skip  # pragma: no cover - compiled
+    """One frame of :meth:`GreyBoxWindow.push`.
+
+    ``S`` (8, m): F, M, y, y', psi, psi', d, V; samples with a non-finite value or V below
+    ``min_speed`` are left out. ``sp_*`` is the ring of the window's speed average,
+    ``avg_*`` the stacked rings of the f11 and f22 averages. ``out`` gets [answered,
+    f11a, f11b, f11, f22a, f22b, f22, f11_avg, f22_avg, theta_a, theta_b, theta_c, theta_d,
+    cond_F, cond_M, r2_F, r2_M, n_rows, V_mean] (answered 0: a window is not yet filled).
+    """
+    m = S.shape[1]
+    XF = np.empty((m, 2))
+    XM = np.empty((m, 2))
+    yF = np.empty(m)
+    yM = np.empty(m)
+    Vg = np.empty(m)
+    r = 0
+    for i in range(m):
+        good = S[7, i] >= min_speed
+        for j in range(8):
+            good = good and math.isfinite(S[j, i])
+        if not good:
+            continue
+        V = S[7, i]
+        yd, psid = S[3, i], S[5, i]
+        if speed_normalised:
+            yd = yd / V
+            psid = psid / V
+        XF[r, 0] = S[4, i]
+        XF[r, 1] = -yd
+        XM[r, 0] = S[2, i] - S[6, i]
+        XM[r, 1] = psid
+        yF[r] = S[0, i]
+        yM[r] = S[1, i]
+        Vg[r] = V
+        r += 1
+    if r:
+        _sls_push_st(ZF, GF, stF, XF[:r], yF[:r], resum)  # eq. 38
+        _sls_push_st(ZM, GM, stM, XM[:r], yM[:r], resum)  # eq. 39
+    V_mean = _ma_push_st(sp_v, sp_ok, sp_st, sp_tot, Vg[:r], sp_resum)
+    n = stF[1]
+    if n < min_rows or stM[1] < min_rows:
+        out[0] = 0.0
+        return
+    ta, tb, cond_F, _c, _rss, r2_F = _solution_2(GF, n)
+    tc, td, cond_M, _c, _rss, r2_M = _solution_2(GM, stM[1])
+    V_conv = 1.0 if speed_normalised else V_mean
+    parts = _greybox_parts(ta, tb, tc, td, V_conv, r0, l, conicity)
+    out[0] = 1.0
+    for j in range(6):
+        out[1 + j] = parts[j]
+    hold = max(m, 1)
+    out[7] = _ma_hold_st(avg_v[0], avg_ok[0], avg_st[0], avg_tot[0:1], parts[2], hold, avg_resum)
+    out[8] = _ma_hold_st(avg_v[1], avg_ok[1], avg_st[1], avg_tot[1:2], parts[5], hold, avg_resum)
+    out[9], out[10], out[11], out[12] = ta, tb, tc, td
+    out[13], out[14], out[15], out[16] = cond_F, cond_M, r2_F, r2_M
+    out[17], out[18] = n, V_mean
 
 
 def greybox_coefficients(
@@ -854,7 +1012,13 @@ class GreyBoxWindow:
         self.lsq_F = SlidingLeastSquares(2, window, min_rows=min_rows)
         self.lsq_M = SlidingLeastSquares(2, window, min_rows=min_rows)
         self.speed = MovingAverage(window)
-        self.averages = {"f11": MovingAverage(average), "f22": MovingAverage(average)}
+        self.average = _check_int("average", average, 1)
+        # the rings of the f11 and f22 moving averages, stacked (MovingAverage's layout)
+        self._avg_v = np.zeros((2, self.average))
+        self._avg_ok = np.zeros((2, self.average), dtype=bool)
+        self._avg_st = np.zeros((2, 4), dtype=np.int64)
+        self._avg_tot = np.zeros(2)
+        self._out = np.empty(19)
 
     @classmethod
     def from_setup(cls, setup=None, **kwargs) -> GreyBoxWindow:
@@ -869,8 +1033,8 @@ class GreyBoxWindow:
         self.lsq_F.reset()
         self.lsq_M.reset()
         self.speed.reset()
-        for a in self.averages.values():
-            a.reset()
+        for a in (self._avg_v, self._avg_ok, self._avg_st, self._avg_tot):
+            a[:] = 0
 
     def push(self, F, M, y, y_dot, psi, psi_dot, d, V) -> dict | None:
         """Add a frame and return the coefficients, or None while the window fills.
@@ -898,43 +1062,19 @@ class GreyBoxWindow:
             ``n_rows``, ``V_mean`` [m/s].
         """
         F_ = np.asarray(F, dtype=float).ravel()
-        m = F_.shape[0]
-        S = np.empty((8, m))  # F, M, y, y', psi, psi', d, V
-        for i, a in enumerate((F, M, y, y_dot, psi, psi_dot, d, V)):
+        S = np.empty((8, F_.shape[0]))  # F, M, y, y', psi, psi', d, V
+        for i, a in enumerate((F_, M, y, y_dot, psi, psi_dot, d, V)):
             S[i] = np.asarray(a, dtype=float).ravel()  # a scalar V broadcasts
-        if not (np.isfinite(S).all() and S[7].min() >= self.min_speed):
-            S = S[:, np.isfinite(S).all(axis=0) & (S[7] >= self.min_speed)]
-        F_, M_, y_, yd_, psi_, psid_, d_, V_ = S
-        if F_.shape[0]:
-            if self.speed_normalised:
-                yd_ = yd_ / V_
-                psid_ = psid_ / V_
-            XF = np.empty((F_.shape[0], 2))
-            XF[:, 0] = psi_
-            XF[:, 1] = -yd_
-            XM = np.empty((F_.shape[0], 2))
-            XM[:, 0] = y_ - d_
-            XM[:, 1] = psid_
-            self.lsq_F.push(XF, F_)  # eq. 38
-            self.lsq_M.push(XM, M_)  # eq. 39
-            self.speed.push_many(V_)
-        sF = self.lsq_F.solution()
-        sM = self.lsq_M.solution()
-        if sF is None or sM is None:
+        wF, wM, sp, o = self.lsq_F, self.lsq_M, self.speed, self._out
+        _greybox_frame(S, self.min_speed, self.speed_normalised, wF._Z, wF._G, wF._st, wM._Z,
+                       wM._G, wM._st, wF.resum_every, wF.min_rows, *sp._args(), sp.resum_every,
+                       self._avg_v, self._avg_ok, self._avg_st, self._avg_tot, self.average,
+                       self.r0, self.l, self.conicity, o)  # fmt: skip
+        if not o[0]:
             return None
-        V_mean = self.speed.value
-        V_conv = 1.0 if self.speed_normalised else V_mean
-        out = greybox_parts(sF.theta, sM.theta, V_conv, self.r0, self.l, self.conicity)
-        for k, avg in self.averages.items():
-            out[k + "_avg"] = avg.push(out[k], count=max(m, 1))
-        out.update(
-            theta_F=sF.theta,
-            theta_M=sM.theta,
-            cond_F=sF.cond,
-            cond_M=sM.cond,
-            r2_F=sF.r_squared,
-            r2_M=sM.r_squared,
-            n_rows=sF.n_rows,
-            V_mean=V_mean,
-        )
-        return out
+        (_, f11a, f11b, f11, f22a, f22b, f22, f11_avg, f22_avg, ta, tb, tc, td, cond_F, cond_M,
+         r2_F, r2_M, n_rows, V_mean) = o.tolist()  # fmt: skip
+        return {"f11a": f11a, "f11b": f11b, "f11": f11, "f22a": f22a, "f22b": f22b, "f22": f22,
+                "f11_avg": f11_avg, "f22_avg": f22_avg, "theta_F": np.array([ta, tb]),
+                "theta_M": np.array([tc, td]), "cond_F": cond_F, "cond_M": cond_M,
+                "r2_F": r2_F, "r2_M": r2_M, "n_rows": int(n_rows), "V_mean": V_mean}  # fmt: skip

@@ -169,6 +169,24 @@ def test_singular_normal_equations_fall_back_to_minimum_norm(p):
     np.testing.assert_allclose(theta, [3.0] + [0.0] * (p - 1), atol=1e-12)
 
 
+def test_two_parameter_window_singular_fallback_matches_the_general_path():
+    # the compiled p = 2 path (closed form, else minimum norm) against solve_normal's
+    # general path on the same sums: identical columns, and a column of zeros
+    rng = np.random.default_rng(4)
+    base = rng.normal(size=(300, 1))
+    for X in (np.hstack([base, base]), np.hstack([base, np.zeros((300, 1))])):
+        y = 3.0 * base[:, 0]
+        s = SlidingLeastSquares(2, 200)
+        for i in range(0, 300, 10):
+            s.push(X[i : i + 10], y[i : i + 10])
+        Xw = X[-200:]
+        ref, ref_cond, ref_method = solve_normal(Xw.T @ Xw, Xw.T @ y[-200:])
+        sol = s.solution()
+        assert ref_method == "lstsq" and sol.method == "lstsq" and math.isinf(sol.cond)
+        np.testing.assert_allclose(sol.theta, ref, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(s.solve(), ref, rtol=1e-9, atol=1e-12)
+
+
 def test_push_rejects_bad_frames():
     s = SlidingLeastSquares(2, 50)
     with pytest.raises(ParameterError, match="NaN or inf"):
