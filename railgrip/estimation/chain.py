@@ -80,7 +80,7 @@ def initial_state(f: SteadyStateKBF, y_first: np.ndarray) -> np.ndarray:
 def warm_up() -> None:
     """Load the numba-compiled kernels the estimator uses, so that a fresh lsq process does
     not stall its first frames on them (first calls, measured: the friction fit's ~170 ms,
-    the ring buffers, AR(2) poles, d(x) and the posterior 2-9 ms each)."""
+    the ring buffers, AR(2) poles, d(x), the moment scan and the posterior 2-9 ms each)."""
     from railgrip.estimation.classify import warm_up as warm_classifier
     from railgrip.estimation.lsq import (
         AR2Window,
@@ -90,6 +90,7 @@ def warm_up() -> None:
         ar2_features,
     )
     from railgrip.estimation.mufit import fit_mu
+    from railgrip.estimation.sync import refine_offset_by_moment
     from railgrip.physics.track import Track
 
     z = np.zeros(4)
@@ -103,5 +104,8 @@ def warm_up() -> None:
     r = np.arange(1.0, 5.0)
     AR2Window(window=3, average=2).push(r)
     GreyBoxWindow.from_setup(window=3, average=2).push(r, r, r, r, r, r, z, 20.0 + r)
-    Track("warm-up", 0.0, 1.0, np.zeros(3)).d_at(np.array([0.5]))
+    track = Track("warm-up", 0.0, 0.1, np.sin(np.arange(200.0)))
+    track.d_at(np.array([0.5]))
+    x = np.linspace(8.0, 12.0, 50)
+    refine_offset_by_moment(x, np.cos(x), np.sin(2 * x), np.cos(3 * x), track.d_at)
     warm_classifier()

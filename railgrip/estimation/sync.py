@@ -74,6 +74,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.signal import correlate
@@ -625,6 +626,15 @@ def refine_offset_by_moment(
     :math:`[y, \dot\psi]`, with the physical sign (the coefficient of d is positive); the peak
     is refined by a parabola.
 
+    d is read once, on a table of step ``grid_m`` aligned to multiples of ``grid_m``, and
+    interpolated linearly between table points: for a track stored on a grid whose step is
+    a multiple of ``grid_m`` and whose points are multiples of it (every railgrip track:
+    0.1 m from 0), linear interpolation of the table is the track's own interpolation, so
+    the scores equal those of d(x + delta) read point by point to rounding (~1e-13, measured:
+    tests/unit/test_sync.py). On any other grid it is the track resampled at ``grid_m`` (an
+    error of at most grid_m^2 / 8 |d''|). Cost: ~0.17 ms a call for a 5 s window against
+    0.40 ms point by point (80 000 lookups).
+
     Parameters
     ----------
     x_m : (n,) aligned chainage of the wheelset [m]
@@ -635,16 +645,25 @@ def refine_offset_by_moment(
     min_gain : below this explained fraction the fit is not ``ok``
     """
     x_m = np.asarray(x_m, dtype=float)
+    if not np.isfinite(x_m).all():
+        raise TrackError("fine registration: a chainage is not finite")
     deltas = np.arange(-search_m, search_m + 0.5 * grid_m, grid_m)
-    D = d_of_x(x_m[None, :] + deltas[:, None])  # (nd, n)
+    nd = deltas.size
+    # d on a table of step grid_m covering every x + delta: for one sample the candidates
+    # x + delta_j are table cells k + j at the same fraction, so the scan needs one d(x)
+    # call on ~(span + 2 search) / grid_m points instead of n * nd
+    u0 = math.floor((float(x_m.min()) + deltas[0]) / grid_m) * grid_m
+    p = (x_m + deltas[0] - u0) / grid_m
+    T = d_of_x(u0 + grid_m * np.arange(int(math.floor(float(p.max()))) + nd + 1))
     B = np.column_stack([y, psi_dot, np.ones_like(y)])
     Q, _ = np.linalg.qr(B)
     rM = M - Q @ (Q.T @ M)
     # with rD = D - D Q Q^T (each row of D with [y, psi', 1] projected out) and Q^T rM = 0:
-    # rD rM = D rM and |rD|^2 = |D|^2 - |D Q|^2, so rD is never formed
-    num = D @ rM
-    DQ = D @ Q
-    rd2 = np.einsum("ij,ij->i", D, D) - np.einsum("ij,ij->i", DQ, DQ)
+    # rD rM = D rM and |rD|^2 = |D|^2 - |D Q|^2, so neither D nor rD is formed
+    num, dq0, dq1, dq2, dd = (np.empty(nd) for _ in range(5))
+    _moment_scan(p, np.asarray(T, dtype=float), rM, np.ascontiguousarray(Q), num, dq0, dq1,
+                 dq2, dd)  # fmt: skip
+    rd2 = dd - (dq0 * dq0 + dq1 * dq1 + dq2 * dq2)
     den = np.sqrt(np.maximum(rd2, 0.0)) + 1e-300
     score = num / den  # signed: the coefficient of d must be positive
     j = int(np.argmax(score))
@@ -661,3 +680,27 @@ def refine_offset_by_moment(
     wrong_sign = float(-score.min()) > float(score[j])
     ok = gain >= min_gain and not edge and not wrong_sign
     return MomentFit(float(deltas[j] + frac * grid_m), gain, bool(ok))
+
+
+@numba.njit(cache=True)
+def _moment_scan(p, T, rM, Q, num, dq0, dq1, dq2, dd):  # pragma: no cover - compiled
+    """For each shift j: num = sum_i d_ij rM_i, dq = sum_i d_ij Q_i, dd = sum_i d_ij^2, where
+    d_ij is the table ``T`` linearly interpolated at cell position ``p_i + j``."""
+    nd = num.shape[0]
+    num[:] = 0.0
+    dq0[:] = 0.0
+    dq1[:] = 0.0
+    dq2[:] = 0.0
+    dd[:] = 0.0
+    for i in range(p.shape[0]):
+        k = max(int(math.floor(p[i])), 0)
+        fr = p[i] - k
+        r, q0, q1, q2 = rM[i], Q[i, 0], Q[i, 1], Q[i, 2]
+        for j in range(nd):
+            a = T[k + j]
+            d = a + fr * (T[k + j + 1] - a)
+            num[j] += d * r
+            dq0[j] += d * q0
+            dq1[j] += d * q1
+            dq2[j] += d * q2
+            dd[j] += d * d

@@ -160,3 +160,39 @@ def test_wrong_sign_moment_is_not_ok_when_the_search_reaches_the_anticorrelated_
     w = windows[("paper", 1000)]
     fit = refine_offset_by_moment(w.x_true - 2.5, w.y, w.psi_dot, -w.M, w.track.d_at)
     assert not fit.ok, fit
+
+
+def test_track_on_another_grid_is_read_resampled_at_the_search_step(windows):
+    # The scan reads d on a table of step grid_m (0.05 m): exact for railgrip's 0.1 m
+    # grids (the test above, 1e-9), the track resampled for a grid that is not a multiple
+    # of it. Here the same alignment on a 0.07 m grid: the fit against the independent
+    # point-by-point lstsq scan of the test above, within the resampling error.
+    from railgrip.physics.track import Track
+
+    w = windows[("paper", 1000)]
+    tr = w.track
+    grid07 = tr.x0_m + 0.07 * np.arange(int((tr.x_end_m - tr.x0_m) / 0.07))
+    coarse = Track("r07", float(grid07[0]), 0.07, tr.d_at(grid07))
+    fit = refine_offset_by_moment(w.x_true - 0.6, w.y, w.psi_dot, w.M, coarse.d_at)
+    deltas = np.arange(-4.0, 4.0 + 0.025, 0.05)
+    B = np.column_stack([w.y, w.psi_dot, np.ones_like(w.y)])
+    r0 = w.M - B @ np.linalg.lstsq(B, w.M, rcond=None)[0]
+    gains = []
+    for dl in deltas:
+        A = np.column_stack([B, coarse.d_at(w.x_true - 0.6 + dl)])
+        theta = np.linalg.lstsq(A, w.M, rcond=None)[0]
+        r1 = w.M - A @ theta
+        gains.append(1.0 - (r1 @ r1) / (r0 @ r0) if theta[3] > 0 else 0.0)
+    assert fit.ok
+    assert fit.gain == pytest.approx(max(gains), abs=1e-3)
+    assert fit.delta_m == pytest.approx(0.6, abs=0.01)
+
+
+def test_non_finite_chainage_is_a_track_error(windows):
+    from railgrip.errors import TrackError
+
+    w = windows[("paper", 1000)]
+    x = w.x_true.copy()
+    x[7] = np.nan
+    with pytest.raises(TrackError, match="not finite"):
+        refine_offset_by_moment(x, w.y, w.psi_dot, w.M, w.track.d_at)
