@@ -197,21 +197,24 @@ def _gram(Z, G):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _sls_push(Z, G, head, n, since, X, y, resum_every):  # pragma: no cover - compiled
-    """Write rows [X | y | 1] into the ring Z from slot ``head`` and update G = Z^T Z.
+def _sls_push(Z, G, st, X, y, resum_every):  # pragma: no cover - compiled
+    """Write rows [X | y | 1] into the ring Z and update G = Z^T Z.
 
-    Returns (ok, head, n, since, resummed); ``ok`` False (nothing changed) if a value of the
-    frame is not finite.
+    The ring's scalars live in ``st`` = [head, rows held, rows since the re-sum] (int64,
+    updated in place). Returns (ok, resummed); ``ok`` False (nothing changed) if a value of
+    the frame is not finite. No rows: nothing changes.
     """
     w, q = Z.shape
     p = q - 2
     m = X.shape[0]
+    if m == 0:
+        return True, False
     for r in range(m):
         if not math.isfinite(y[r]):
-            return False, head, n, since, False
+            return False, False
         for j in range(p):
             if not math.isfinite(X[r, j]):
-                return False, head, n, since, False
+                return False, False
     if m >= w:
         off = m - w
         for r in range(w):
@@ -220,7 +223,9 @@ def _sls_push(Z, G, head, n, since, X, y, resum_every):  # pragma: no cover - co
             Z[r, p] = y[off + r]
             Z[r, p + 1] = 1.0
         _gram(Z, G)
-        return True, 0, w, 0, True
+        st[0], st[1], st[2] = 0, w, 0
+        return True, True
+    head = st[0]
     for r in range(m):
         k = (head + r) % w
         for a in range(q):  # the row that leaves (zeros in an empty slot)
@@ -235,78 +240,88 @@ def _sls_push(Z, G, head, n, since, X, y, resum_every):  # pragma: no cover - co
             za = Z[k, a]
             for b in range(q):
                 G[a, b] += za * Z[k, b]
-    head = (head + m) % w
-    n = min(n + m, w)
-    since += m
-    if since >= resum_every:
+    st[0] = (head + m) % w
+    st[1] = min(st[1] + m, w)
+    st[2] += m
+    if st[2] >= resum_every:
         _gram(Z, G)
-        return True, head, n, 0, True
-    return True, head, n, since, False
+        st[2] = 0
+        return True, True
+    return True, False
 
 
 @numba.njit(cache=True)
-def _ma_push(v, ok, head, filled, since, total, count, values, resum_every):  # pragma: no cover
-    """Push ``values`` (non-finite: invalid) into the ring (v, ok) of a moving average.
+def _ma_push(v, ok, st, tot, values, resum_every):  # pragma: no cover - compiled
+    """Push ``values`` (non-finite: invalid) into the ring (v, ok) of a moving average and
+    return the mean (NaN when no valid value is held).
 
-    Returns (head, filled, since, total, count); an invalid slot holds 0 in ``v``.
+    The ring's scalars live in ``st`` = [head, slots filled, since the re-sum, valid count]
+    (int64) and ``tot`` = [sum of the valid values] (updated in place); an invalid slot
+    holds 0 in ``v``.
     """
     w = v.shape[0]
     m = values.shape[0]
-    start = 0
-    if m >= w:
-        start = m - w
-        head, filled, since = 0, w, resum_every  # rewritten whole: re-sum below
-    for r in range(start, m):
-        k = (head + r - start) % w
-        x = values[r]
-        good = math.isfinite(x)
-        total -= v[k]
-        count -= 1 if ok[k] else 0
-        v[k] = x if good else 0.0
-        ok[k] = good
-        total += v[k]
-        count += 1 if good else 0
-    if m < w:
-        head = (head + m) % w
-        filled = min(filled + m, w)
-        since += m
-    if since >= resum_every:
-        total = 0.0
-        count = 0
-        for k in range(w):
+    if m:
+        head, filled, since, count = st[0], st[1], st[2], st[3]
+        total = tot[0]
+        start = 0
+        if m >= w:
+            start = m - w
+            head, filled, since = 0, w, resum_every  # rewritten whole: re-sum below
+        for r in range(start, m):
+            k = (head + r - start) % w
+            x = values[r]
+            good = math.isfinite(x)
+            total -= v[k]
+            count -= 1 if ok[k] else 0
+            v[k] = x if good else 0.0
+            ok[k] = good
             total += v[k]
-            count += 1 if ok[k] else 0
-        since = 0
-    return head, filled, since, total, count
-
-
-@numba.njit(cache=True)
-def _sls_push_st(Z, G, st, X, y, resum_every):  # pragma: no cover - compiled
-    """:func:`_sls_push` on a ring whose scalars live in ``st`` = [head, n, since] (int64,
-    updated in place); returns (ok, resummed). No rows: nothing changes."""
-    if X.shape[0] == 0:
-        return True, False
-    ok, head, n, since, resummed = _sls_push(Z, G, st[0], st[1], st[2], X, y, resum_every)
-    st[0], st[1], st[2] = head, n, since
-    return ok, resummed
-
-
-@numba.njit(cache=True)
-def _ma_push_st(v, ok, st, tot, values, resum_every):  # pragma: no cover - compiled
-    """:func:`_ma_push` on a ring whose scalars live in ``st`` = [head, filled, since, count]
-    (int64) and ``tot`` = [sum] (updated in place); returns the mean (NaN when empty)."""
-    if values.shape[0]:
-        head, filled, since, total, count = _ma_push(v, ok, st[0], st[1], st[2], tot[0], st[3],
-                                                     values, resum_every)  # fmt: skip
+            count += 1 if good else 0
+        if m < w:
+            head = (head + m) % w
+            filled = min(filled + m, w)
+            since += m
+        if since >= resum_every:
+            total = 0.0
+            count = 0
+            for k in range(w):
+                total += v[k]
+                count += 1 if ok[k] else 0
+            since = 0
         st[0], st[1], st[2], st[3] = head, filled, since, count
         tot[0] = total
     return tot[0] / st[3] if st[3] else math.nan
 
 
 @numba.njit(cache=True)
-def _ma_hold_st(v, ok, st, tot, value, count, resum_every):  # pragma: no cover - compiled
+def _ma_hold(v, ok, st, tot, value, count, resum_every):  # pragma: no cover - compiled
     """Push ``value`` held for ``count`` slots (:meth:`MovingAverage.push`)."""
-    return _ma_push_st(v, ok, st, tot, np.full(count, value), resum_every)
+    return _ma_push(v, ok, st, tot, np.full(count, value), resum_every)
+
+
+class _AverageRings:
+    """The ring buffers of ``k`` moving averages over ``window`` slots each, stacked: row j
+    of ``v``, ``ok``, ``st`` and ``tot[j : j + 1]`` are what :func:`_ma_push` takes.
+
+    :class:`MovingAverage` keeps one; the AR(2) and grey-box windows keep their feature
+    averages in one each, which their frame kernels update.
+    """
+
+    __slots__ = ("v", "ok", "st", "tot")
+
+    def __init__(self, k: int, window: int):
+        self.v = np.zeros((k, window))
+        self.ok = np.zeros((k, window), dtype=bool)
+        self.st = np.zeros((k, 4), dtype=np.int64)
+        self.tot = np.zeros(k)
+
+    def reset(self) -> None:
+        for a in (self.v, self.ok, self.st, self.tot):
+            a[:] = 0
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return self.v, self.ok, self.st, self.tot
 
 
 @dataclass(frozen=True)
@@ -455,7 +470,7 @@ class SlidingLeastSquares:
         if m == 0:
             return
         # a non-finite row would poison the sums until the next re-sum: refuse the frame
-        ok, resummed = _sls_push_st(self._Z, self._G, self._st, X, y, self.resum_every)
+        ok, resummed = _sls_push(self._Z, self._G, self._st, X, y, self.resum_every)
         if not ok:
             raise ParameterError(
                 "push got NaN or inf in a frame; drop the non-finite rows before pushing"
@@ -525,37 +540,28 @@ class MovingAverage:
         self.resum_every = (
             self.window if resum_every is None else _check_int("resum_every", resum_every, 1)
         )
-        self._v = np.zeros(self.window)
-        self._ok = np.zeros(self.window, dtype=bool)
-        self._st = np.zeros(4, dtype=np.int64)  # head, slots filled, since the re-sum, valid
-        self._tot = np.zeros(1)  # sum of the valid values held
+        self._rings = r = _AverageRings(1, self.window)
+        self._ring = (r.v[0], r.ok[0], r.st[0], r.tot[0:1])  # its one ring, as _ma_push takes it
 
     @property
     def count(self) -> int:
         """Valid values currently held."""
-        return int(self._st[3])
+        return int(self._rings.st[0, 3])
 
     @property
     def size(self) -> int:
         """Slots currently filled (valid or not), at most ``window``."""
-        return int(self._st[1])
+        return int(self._rings.st[0, 1])
 
     @property
     def value(self) -> float:
         """Mean of the valid values held; NaN when there are none."""
         n = self.count
-        return float(self._tot[0]) / n if n else math.nan
+        return float(self._rings.tot[0]) / n if n else math.nan
 
     def reset(self) -> None:
         """Forget everything."""
-        self._v[:] = 0.0
-        self._ok[:] = False
-        self._st[:] = 0
-        self._tot[:] = 0.0
-
-    def _args(self):
-        """The ring's arrays, as the compiled kernels take them."""
-        return self._v, self._ok, self._st, self._tot
+        self._rings.reset()
 
     def push(self, value, count: int = 1) -> float:
         """Push one value, held for ``count`` slots (zero-order hold), and return the mean.
@@ -565,12 +571,12 @@ class MovingAverage:
         """
         count = _check_int("count", count, 0)
         v = math.nan if value is None else float(value)
-        return _ma_hold_st(*self._args(), v, count, self.resum_every)
+        return _ma_hold(*self._ring, v, count, self.resum_every)
 
     def push_many(self, values) -> float:
         """Push values oldest first (None/NaN are invalid) and return the mean."""
         a = np.asarray(values, dtype=float).ravel()
-        return _ma_push_st(*self._args(), a, self.resum_every)
+        return _ma_push(*self._ring, a, self.resum_every)
 
 
 # --------------------------------------------------------------------------------------
@@ -679,7 +685,7 @@ def _ar2_frame(f, hist, gap, Z, G, st, resum, min_rows, fs, avg_v, avg_ok, avg_s
     """One frame of :meth:`AR2Window.push`: rows, window, features, second averages.
 
     ``hist`` holds the carried samples (length 0-2); ``avg_*`` stack the rings of the three
-    moving averages (z0, pole frequency, damping; the scalars as in :func:`_ma_push_st`).
+    moving averages (z0, pole frequency, damping; :class:`_AverageRings`).
     Returns the new carried samples; ``out`` gets [answered, theta1, theta2, cond, n_rows,
     z0, pole_freq_hz, pole_damping, pole_radius, poles_real, z0_avg, pole_freq_hz_avg,
     pole_damping_avg, n_avg] (answered 0: the window is not yet filled, the rest unset).
@@ -703,7 +709,7 @@ def _ar2_frame(f, hist, gap, Z, G, st, resum, min_rows, fs, avg_v, avg_ok, avg_s
                 X[r, 1] = a
                 y[r] = c
                 r += 1
-        _sls_push_st(Z, G, st, X[:r], y[:r], resum)
+        _sls_push(Z, G, st, X[:r], y[:r], resum)
     new_hist = sq[max(0, k - 2) :].copy()
     n = st[1]
     if n < min_rows:
@@ -717,7 +723,7 @@ def _ar2_frame(f, hist, gap, Z, G, st, resum, min_rows, fs, avg_v, avg_ok, avg_s
     out[1], out[2], out[3], out[4] = t1, t2, cond, n
     out[5], out[6], out[7], out[8], out[9] = z0, freq, zeta, radius, 1.0 if is_real else 0.0
     for j, val in enumerate((z0, freq, zeta)):
-        out[10 + j] = _ma_hold_st(avg_v[j], avg_ok[j], avg_st[j], avg_tot[j:j + 1], val, hold,
+        out[10 + j] = _ma_hold(avg_v[j], avg_ok[j], avg_st[j], avg_tot[j:j + 1], val, hold,
                                   avg_resum)  # fmt: skip
     out[13] = avg_st[0, 3]
     return new_hist
@@ -764,20 +770,14 @@ class AR2Window:
         self.rate_hz = float(rate_hz)
         self.lsq = SlidingLeastSquares(2, window, min_rows=min_rows)
         self.average = _check_int("average", average, 1)
-        # the rings of the AR2_AVERAGED moving averages, stacked (MovingAverage's layout)
-        k = len(AR2_AVERAGED)
-        self._avg_v = np.zeros((k, self.average))
-        self._avg_ok = np.zeros((k, self.average), dtype=bool)
-        self._avg_st = np.zeros((k, 4), dtype=np.int64)
-        self._avg_tot = np.zeros(k)
+        self._avg = _AverageRings(len(AR2_AVERAGED), self.average)  # in AR2_AVERAGED order
         self._hist = np.empty(0)
         self._out = np.empty(14)
 
     def reset(self) -> None:
         """Forget the window, the averages and the carried samples."""
         self.lsq.reset()
-        for a in (self._avg_v, self._avg_ok, self._avg_st, self._avg_tot):
-            a[:] = 0
+        self._avg.reset()
         self._hist = np.empty(0)
 
     def push(self, F, *, gap: bool = False) -> dict | None:
@@ -800,8 +800,8 @@ class AR2Window:
         f = np.ascontiguousarray(F, dtype=float).ravel()
         w, o = self.lsq, self._out
         self._hist = _ar2_frame(f, self._hist, bool(gap), w._Z, w._G, w._st, w.resum_every,
-                                w.min_rows, self.rate_hz, self._avg_v, self._avg_ok,
-                                self._avg_st, self._avg_tot, self.average, o)  # fmt: skip
+                                w.min_rows, self.rate_hz, *self._avg.arrays(), self.average,
+                                o)  # fmt: skip
         if not o[0]:
             return None
         (_, t1, t2, cond, n_rows, z0, freq, zeta, radius, is_real, z0_avg, freq_avg,
@@ -922,9 +922,9 @@ def _greybox_frame(S, min_speed, speed_normalised, ZF, GF, stF, ZM, GM, stM, res
         Vg[r] = V
         r += 1
     if r:
-        _sls_push_st(ZF, GF, stF, XF[:r], yF[:r], resum)  # eq. 38
-        _sls_push_st(ZM, GM, stM, XM[:r], yM[:r], resum)  # eq. 39
-    V_mean = _ma_push_st(sp_v, sp_ok, sp_st, sp_tot, Vg[:r], sp_resum)
+        _sls_push(ZF, GF, stF, XF[:r], yF[:r], resum)  # eq. 38
+        _sls_push(ZM, GM, stM, XM[:r], yM[:r], resum)  # eq. 39
+    V_mean = _ma_push(sp_v, sp_ok, sp_st, sp_tot, Vg[:r], sp_resum)
     n = stF[1]
     if n < min_rows or stM[1] < min_rows:
         out[0] = 0.0
@@ -937,8 +937,8 @@ def _greybox_frame(S, min_speed, speed_normalised, ZF, GF, stF, ZM, GM, stM, res
     for j in range(6):
         out[1 + j] = parts[j]
     hold = max(m, 1)
-    out[7] = _ma_hold_st(avg_v[0], avg_ok[0], avg_st[0], avg_tot[0:1], parts[2], hold, avg_resum)
-    out[8] = _ma_hold_st(avg_v[1], avg_ok[1], avg_st[1], avg_tot[1:2], parts[5], hold, avg_resum)
+    out[7] = _ma_hold(avg_v[0], avg_ok[0], avg_st[0], avg_tot[0:1], parts[2], hold, avg_resum)
+    out[8] = _ma_hold(avg_v[1], avg_ok[1], avg_st[1], avg_tot[1:2], parts[5], hold, avg_resum)
     out[9], out[10], out[11], out[12] = ta, tb, tc, td
     out[13], out[14], out[15], out[16] = cond_F, cond_M, r2_F, r2_M
     out[17], out[18] = n, V_mean
@@ -1013,11 +1013,7 @@ class GreyBoxWindow:
         self.lsq_M = SlidingLeastSquares(2, window, min_rows=min_rows)
         self.speed = MovingAverage(window)
         self.average = _check_int("average", average, 1)
-        # the rings of the f11 and f22 moving averages, stacked (MovingAverage's layout)
-        self._avg_v = np.zeros((2, self.average))
-        self._avg_ok = np.zeros((2, self.average), dtype=bool)
-        self._avg_st = np.zeros((2, 4), dtype=np.int64)
-        self._avg_tot = np.zeros(2)
+        self._avg = _AverageRings(2, self.average)  # f11, f22
         self._out = np.empty(19)
 
     @classmethod
@@ -1033,8 +1029,7 @@ class GreyBoxWindow:
         self.lsq_F.reset()
         self.lsq_M.reset()
         self.speed.reset()
-        for a in (self._avg_v, self._avg_ok, self._avg_st, self._avg_tot):
-            a[:] = 0
+        self._avg.reset()
 
     def push(self, F, M, y, y_dot, psi, psi_dot, d, V) -> dict | None:
         """Add a frame and return the coefficients, or None while the window fills.
@@ -1067,8 +1062,8 @@ class GreyBoxWindow:
             S[i] = np.asarray(a, dtype=float).ravel()  # a scalar V broadcasts
         wF, wM, sp, o = self.lsq_F, self.lsq_M, self.speed, self._out
         _greybox_frame(S, self.min_speed, self.speed_normalised, wF._Z, wF._G, wF._st, wM._Z,
-                       wM._G, wM._st, wF.resum_every, wF.min_rows, *sp._args(), sp.resum_every,
-                       self._avg_v, self._avg_ok, self._avg_st, self._avg_tot, self.average,
+                       wM._G, wM._st, wF.resum_every, wF.min_rows, *sp._ring, sp.resum_every,
+                       *self._avg.arrays(), self.average,
                        self.r0, self.l, self.conicity, o)  # fmt: skip
         if not o[0]:
             return None
