@@ -81,17 +81,17 @@ import functools
 import json
 import math
 import os
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from railgrip.errors import ConfigError, MessageError
 from railgrip.fleet.network import (
-    OPERATIONAL_FUSION,
     AlertEvent,
     NetworkPicture,
     Observation,
     SegmentState,
+    operational_picture,
 )
 from railgrip.io.keys import PREFIX, adhesion_key, alert_key, network_key, parse_train_key
 from railgrip.io.messages import AdhesionEstimate, Alert, NetworkSegment, decode
@@ -471,9 +471,7 @@ def build(args: argparse.Namespace):
         picture = load_snapshot(args.snapshot, routes, args.segment_m)
         restored = True
     else:
-        picture = NetworkPicture(
-            routes, args.segment_m, config=replace(OPERATIONAL_FUSION, segment_m=args.segment_m)
-        )
+        picture = operational_picture(routes, args.segment_m)
         restored = False
     state = AggState(opts.fleet, picture)
     history = History(args.history) if args.history is not None else None

@@ -118,7 +118,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from operator import attrgetter
 
 from railgrip.errors import ConfigError, MessageError, ParameterError
@@ -127,12 +127,14 @@ __all__ = [
     "CLASSES",
     "MU_BANDS",
     "AlertEvent",
+    "OPERATIONAL_FUSION",
     "FusionConfig",
     "NetworkPicture",
     "Observation",
     "ObservationError",
     "SegmentState",
     "mu_band",
+    "operational_picture",
 ]
 
 #: adhesion classes an observation or segment can have (railgrip.io.messages.ADHESION_CLASSES)
@@ -414,6 +416,15 @@ class _Seg:
 #: 1000 train-km; with it none, and recall, localisation (50 m), latency (5.3 s) and clearing
 #: (1 pass) unchanged; demo.toml: localisation mean 50 -> 37.5 m, the rest unchanged.
 OPERATIONAL_FUSION = FusionConfig(min_bad_confidence=0.7)
+
+
+def operational_picture(routes: dict[str, float], segment_m: float = 50.0) -> NetworkPicture:
+    """An empty picture of ``routes`` ({route id: length [m]}) with the operational fusion
+    (``OPERATIONAL_FUSION``) on segments of ``segment_m`` [m]: what the aggregator and the
+    offline chain keep."""
+    return NetworkPicture(
+        routes, segment_m, config=replace(OPERATIONAL_FUSION, segment_m=segment_m)
+    )
 
 
 class NetworkPicture:

@@ -9,13 +9,11 @@ zenoh; this is what it must agree with.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 from railgrip.estimation.adhesion import CreepFrame
 from railgrip.estimation.chain import initial_state, load_classifier, make_estimator
 from railgrip.estimation.chain import operational_filter as _filter
 from railgrip.estimation.kbf import kbf_step
-from railgrip.fleet.network import OPERATIONAL_FUSION, NetworkPicture, Observation
+from railgrip.fleet.network import Observation, operational_picture
 from railgrip.fleet.scenario import Scenario
 from railgrip.fleet.simulate import simulate_fleet
 
@@ -25,8 +23,7 @@ def offline_picture(sc: Scenario, frame: int = 10, segment_m: float = 50.0):
     tracks = sc.tracks()
     clf = load_classifier("with_track")
     f = _filter(sc.rate_hz)
-    cfg = replace(OPERATIONAL_FUSION, segment_m=segment_m)
-    pic = NetworkPicture({r.id: r.length_m for r in sc.routes}, segment_m, config=cfg)
+    pic = operational_picture({r.id: r.length_m for r in sc.routes}, segment_m)
     est, xs = {}, {}
     history = []
     for chunk in simulate_fleet(sc, tracks):
