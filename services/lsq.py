@@ -321,8 +321,8 @@ def build(args: argparse.Namespace):
 
     def on_start(st: LsqState, ctx) -> LsqState:
         st.count = svc.engine.count
-        # load the compiled Polach kernel now: its first call (~160 ms, measured) would
-        # otherwise stall every estimate queued behind the first friction fit
+        # load the estimator's compiled kernels now: their first calls (the friction fit's
+        # ~160 ms, measured) would otherwise stall every estimate queued behind them
         chain.warm_up()
         if use_store:
             from services.trackstore import track_client

@@ -630,8 +630,8 @@ def refine_offset_by_moment(
     interpolated linearly between table points: for a track stored on a grid whose step is
     a multiple of ``grid_m`` and whose points are multiples of it (every railgrip track:
     0.1 m from 0), linear interpolation of the table is the track's own interpolation, so
-    the scores equal those of d(x + delta) read point by point to rounding (~1e-13, measured:
-    tests/unit/test_sync.py). On any other grid it is the track resampled at ``grid_m`` (an
+    the scores equal those of d(x + delta) read point by point to rounding (~1e-13, measured;
+    tests/unit/test_sync_moment.py). On any other grid it is the track resampled at ``grid_m`` (an
     error of at most grid_m^2 / 8 |d''|). Cost: ~0.17 ms a call for a 5 s window against
     0.40 ms point by point (80 000 lookups).
 

@@ -258,7 +258,7 @@ class Track:
         Raises TrackError if any x is outside [x0_m, x_end_m] or not finite (no
         extrapolation). A scalar x gives a float, an array an array of the same shape.
         One compiled pass (:func:`_interp_uniform`) checks and interpolates: the estimators
-        call this once per frame and the fine registration on ~80 000 points a second.
+        call this for every frame of every train.
         """
         xa = np.asarray(x, dtype=np.float64)
         if xa.size == 0:
