@@ -57,6 +57,7 @@ at most :data:`MAX_ITEMS` entries (``bad_shape`` beyond); the codec refuses a pa
 from __future__ import annotations
 
 import abc
+import hashlib
 import math
 import operator
 import re
@@ -90,6 +91,7 @@ __all__ = [
     "RECORD_TYPES",
     "UNKNOWN",
     "WIRE_KEYS",
+    "track_checksum",
     "AdhesionEstimate",
     "Alert",
     "CreepEstimate",
@@ -851,14 +853,17 @@ class AdhesionEstimate(_Record):
 @_frozen
 class TrackChunk(_Record):
     """Lateral irregularity d(x) of a route over a chainage range: d_m[k] at x0_m + k * dx_m,
-    with the route's curvature and cant on the same grid (railgrip.physics.track.Track).
+    with the route's curvature and cant on the same grid (railgrip.physics.track.Track), the
+    route's version in the store and the chunk's own checksum.
 
-    Version 2 adds ``curvature_per_m`` and ``cant_m`` (both empty for a straight and level
-    stretch); a chunk is a live reply of the track store, never recorded, so version 1 is
-    not read.
+    Version 3 adds ``version`` and ``checksum`` (version 2 added ``curvature_per_m`` and
+    ``cant_m``, both empty for a straight and level stretch); a chunk is a live reply of the
+    track store, never recorded, so earlier versions are not read. ``checksum`` is
+    :func:`track_checksum` of the chunk's route, grid and samples: a receiver recomputes it
+    (:meth:`content_checksum`) and refuses a chunk where the two differ.
     """
 
-    SCHEMA: ClassVar[str] = "railgrip.TrackChunk/2"
+    SCHEMA: ClassVar[str] = "railgrip.TrackChunk/3"
     route: str = _spec(_Id())
     #: chainage of the first sample [m]
     x0_m: float = _spec(_Float())
@@ -868,6 +873,11 @@ class TrackChunk(_Record):
     d_m: np.ndarray = _spec(_Array("<f8"))
     #: where the profile came from (e.g. "scenario:<file>#<seed>", "survey")
     source: str = _spec(_Str())
+    #: the route's version in the store: :func:`track_checksum` of the whole route as the
+    #: store loaded it (64 lowercase hex digits); it changes when the route's data change
+    version: str = _spec(_Str())
+    #: :func:`track_checksum` of this chunk (64 lowercase hex digits)
+    checksum: str = _spec(_Str())
     #: horizontal curvature [1/m], positive where the track turns left looking towards
     #: increasing chainage, shape (n,) like d_m, or (0,) where the stretch is straight
     curvature_per_m: np.ndarray = _spec(_Array("<f8"), default_factory=lambda: _NO_SAMPLES)
@@ -877,6 +887,59 @@ class TrackChunk(_Record):
     _N_FIELD: ClassVar[str | None] = "d_m"
     _MAY_BE_EMPTY: ClassVar[tuple[str, ...]] = ("curvature_per_m", "cant_m")
     _MAX_N: ClassVar[int] = MAX_TRACK_SAMPLES
+
+    def _check(self, owner: str) -> None:
+        for name in ("version", "checksum"):
+            v = getattr(self, name)
+            if _SHA256_RE.fullmatch(v) is None:
+                raise _fail(
+                    "bad_value", f"{owner}.{name} is {v[:70]!r}, expected 64 lowercase hex digits"
+                )
+
+    @classmethod
+    def sealed(cls, *, version: str | None = None, **fields: Any) -> TrackChunk:
+        """A chunk of ``fields`` (all but ``version`` and ``checksum``) with its checksum
+        computed; ``version`` defaults to that checksum (a chunk that is its route's whole
+        data)."""
+        digest = track_checksum(
+            fields["route"],
+            fields["x0_m"],
+            fields["dx_m"],
+            fields["d_m"],
+            fields.get("curvature_per_m"),
+            fields.get("cant_m"),
+        )
+        return cls(version=digest if version is None else version, checksum=digest, **fields)
+
+    def content_checksum(self) -> str:
+        """:func:`track_checksum` of this chunk's route, grid and samples (what ``checksum``
+        must be)."""
+        return track_checksum(
+            self.route, self.x0_m, self.dx_m, self.d_m, self.curvature_per_m, self.cant_m
+        )
+
+
+_SHA256_RE = re.compile(r"[0-9a-f]{64}")
+
+
+def track_checksum(
+    route: str,
+    x0_m: float,
+    dx_m: float,
+    d_m: np.ndarray,
+    curvature_per_m: np.ndarray | None = None,
+    cant_m: np.ndarray | None = None,
+) -> str:
+    """SHA-256 (hex) of a stretch of track: the route, the grid (x0_m, dx_m, exactly) and the
+    samples of d, curvature and cant as little-endian float64, each after its length (None
+    and an empty array are the same: none). The one checksum of track data: a track file's
+    per-route digest, the store's route version and a TrackChunk's ``checksum``."""
+    h = hashlib.sha256(f"railgrip.track\n{route}\n{float(x0_m)!r}\n{float(dx_m)!r}\n".encode())
+    for a in (d_m, curvature_per_m, cant_m):
+        b = np.ascontiguousarray(() if a is None else a, dtype="<f8")
+        h.update(b.size.to_bytes(8, "little"))
+        h.update(b.tobytes())
+    return h.hexdigest()
 
 
 @_register

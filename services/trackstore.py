@@ -11,7 +11,11 @@ A queryable on ``railgrip/<fleet>/track/*`` (one key per route). A query
 grid covering the part of [from_m, to_m] that has data (clipped at the ends of the route;
 ``Track.slice``: from the last grid point <= from_m to the first >= to_m), with the route's
 curvature and cant on the same grid where the track file has them (empty where the piece
-is straight and level). One query asks
+is straight and level), the route's version and the chunk's checksum
+(:func:`railgrip.records.track_checksum`: the version is the checksum of the whole route as
+loaded, :func:`railgrip.physics.track.checksum`, so it changes exactly when the route's data
+change). A query for a zero-length range (``from_m=x;to_m=x``) is answered with the grid's
+two samples around x: the client's cheap version check. One query asks
 for at most :data:`railgrip.io.trackclient.MAX_CHUNK_M` = 5 km (50 000 samples at 0.1 m,
 400 kB); ask for longer ranges in pieces.
 
@@ -29,7 +33,9 @@ Track files (``railgrip.physics.track`` .npz, any number of routes each) are rea
 in several files must hold the same grid and samples (the reference recordings each carry a
 copy of route ``ref``) or the store refuses to start. Every 5 s (the service's tick) the
 files' modification times are checked and changed files are read again; a file that no
-longer reads is rejected as ``reload_failed`` and the previous data stay in service.
+longer reads is rejected as ``reload_failed`` and the previous data stay in service. A file
+that does not read at start (missing, truncated, damaged: the zip's CRC-32 or a route's
+``sha256``, :mod:`railgrip.physics.track`) stops the store with a one-line error.
 """
 
 from __future__ import annotations
@@ -46,7 +52,7 @@ import numpy as np
 from railgrip.errors import ConfigError, MessageError, TrackError
 from railgrip.io.keys import track_key
 from railgrip.io.trackclient import MAX_CHUNK_M, Reply
-from railgrip.physics.track import Track, load_tracks
+from railgrip.physics.track import Track, checksum, load_tracks
 from railgrip.records import TrackChunk
 from railgrip.resources import default_tracks
 
@@ -76,6 +82,17 @@ class StoreState:
     sources: dict[str, str]
     mtimes: dict[Path, int] = field(default_factory=dict)
     reloads: int = 0
+    #: route -> (the Track, its version), computed when first asked for
+    _versions: dict[str, tuple[Track, str]] = field(default_factory=dict, repr=False)
+
+    def version(self, route: str) -> str:
+        """The version of ``route``'s data: :func:`railgrip.physics.track.checksum` of the
+        route as loaded (KeyError for a route not served)."""
+        track = self.tracks[route]
+        known = self._versions.get(route)
+        if known is None or known[0] is not track:
+            known = self._versions[route] = (track, checksum(track))
+        return known[1]
 
     @classmethod
     def load(cls, paths: list[Path] | tuple[Path, ...]) -> StoreState:
@@ -146,12 +163,13 @@ def answer(state: StoreState, request: Any) -> list[tuple[str, TrackChunk]]:
         for name in ("curvature_per_m", "cant_m")
         if (v := getattr(piece, name)) is not None and np.any(v != 0.0)
     }
-    chunk = TrackChunk(
+    chunk = TrackChunk.sealed(
         route=route,
         x0_m=piece.x0_m,
         dx_m=piece.dx_m,
         d_m=piece.d_m,
         source=state.sources[route],
+        version=state.version(route),
         **geometry,
     )
     return [(track_key(fleet, route), chunk)]
@@ -235,12 +253,13 @@ def run(args: argparse.Namespace) -> int:
         for route in st.routes:
             t = st.tracks[route]
             ctx.log.info(
-                "route %s: %g..%g m every %g m (%s)",
+                "route %s: %g..%g m every %g m (%s), version %s",
                 route,
                 t.x0_m,
                 t.x_end_m,
                 t.dx_m,
                 st.sources[route],
+                st.version(route)[:12],
             )
         return st
 

@@ -22,6 +22,7 @@ Interface (the client is a :class:`railgrip.physics.track.TrackLookup`)::
     client.fetch("r1", 100.0, 400.0)                  # the chunks holding a range, asked now
     d = client.cached_lookup("r1", x)                 # d(x) from fetched chunks, never asks
     g = client.cached_geometry("r1", x)               # (curvature, cant) likewise, or None
+    client.check_version("r1")                        # the store's version asked now
 
 The lsq service fetches, before each creep estimate, the range the estimator may read
 (:meth:`railgrip.stages.adhesion.AdhesionStage.track_span`) and hands the estimator
@@ -41,14 +42,22 @@ own grid, so values equal the offline lookup on the track file to rounding (~1e-
 the TrackError its last fetch failed with, or one saying it was not fetched.
 
 Replies are checked before they are taken (:func:`implausible`): one on another key or for
-another route, off the range asked for, with an irregularity beyond
+another route, whose ``checksum`` is not the checksum of its samples
+(:meth:`TrackChunk.content_checksum`), off the range asked for, with an irregularity beyond
 :data:`MAX_IRREGULARITY_M` or flat (:data:`FLAT_STD_M`) is refused (``bad_reply``, counted
-in ``invalid``), and when the good replies to one query disagree none is taken
+in ``invalid``, never cached), and when the good replies to one query disagree none is taken
 (``track_conflict``): d(x) comes from the track store alone (with ``--secure`` the router
-lets only the track store answer, :mod:`railgrip.io.secure`). A chunk is used for
-``refresh_s`` (:data:`REFRESH_S`), then :meth:`TrackClient.fetch` asks for it again and a
-reply that differs replaces it (``refreshed``): a store whose data changed is taken up, and
-nothing wrong is kept for ever.
+lets only the track store answer, :mod:`railgrip.io.secure`).
+
+Versions. Every chunk carries its route's version in the store (the checksum of the whole
+route as the store loaded it). The cached chunks of a route are all of one version: a chunk
+fetched with another version replaces the route's cache. Every ``refresh_s``
+(:data:`REFRESH_S`) per route, :meth:`TrackClient.fetch` asks the store for the route's
+version with one query of a zero-length range (a reply of two samples) instead of fetching
+its chunks again; when the version differs, or the store answers that it no longer has the
+route (``unknown_route``, ``out_of_range``), the route's chunks are dropped and fetched
+again as they are needed (counted in ``refreshed``, once per change). A version check that
+gets no answer keeps the cache (a store restarting is not a change of data).
 
 ``query(selector, timeout_s) -> iterable of replies`` sends one zenoh get; each reply is a
 :class:`Reply` (or a plain ``(key, payload)`` pair for a good reply). On a service,
@@ -125,22 +134,31 @@ MAX_IRREGULARITY_M = 0.1
 #: measured track. ASSUMPTION: 10 um, 1/75 of the half-scale std of Table 3 (0.757 mm)
 FLAT_STD_M = 1e-5
 FLAT_MIN_SAMPLES = 100
-#: how long a fetched chunk is used before it is asked for again [s]: a store whose data
-#: changed is taken up within this (the data is its own version: a reply that differs from
-#: the cached chunk replaces it, counted in ``refreshed``)
+#: how often the store's version of a cached route is checked [s]: a store whose data
+#: changed is taken up within this (one query of two samples per route per check)
 REFRESH_S = 30.0
+#: failed fetches remembered (oldest forgotten first): a stream of unknown routes sizes nothing
+MAX_FAILED = 1024
+#: the store's error reasons that say it no longer has data where the cache has
+_GONE = ("unknown_route", "out_of_range")
 
 
 def implausible(
     chunk: TrackChunk, route: str, from_m: float, to_m: float, key: str | None, fleet: str
 ) -> str | None:
     """Why a reply to a query for [from_m, to_m] of ``route`` cannot be the track store's
-    track data, or None: on another key or route, off the range asked for, irregularity
-    beyond MAX_IRREGULARITY_M, or flat (FLAT_STD_M)."""
+    track data, or None: on another key or route, a checksum that is not its samples', off
+    the range asked for, irregularity beyond MAX_IRREGULARITY_M, or flat (FLAT_STD_M)."""
     if chunk.route != route:
         return f"asked for route {route!r}, got {chunk.route!r}"
     if key is not None and key != track_key(fleet, route):
         return f"a reply for route {route!r} came on {key!r}"
+    actual = chunk.content_checksum()
+    if chunk.checksum != actual:
+        return (
+            f"checksum mismatch: the chunk says {chunk.checksum[:12]}..., its samples are "
+            f"{actual[:12]}..."
+        )
     n = chunk.d_m.shape[0]
     x_end = chunk.x0_m + (n - 1) * chunk.dx_m
     if x_end < from_m or chunk.x0_m > to_m:
@@ -154,7 +172,7 @@ def implausible(
 
 
 def _same(a: TrackChunk, b: TrackChunk) -> bool:
-    return (a.x0_m, a.dx_m) == (b.x0_m, b.dx_m) and np.array_equal(a.d_m, b.d_m)
+    return (a.checksum, a.version) == (b.checksum, b.version)  # checksums verified
 
 
 def chunk_to_track(chunk: TrackChunk) -> Track:
@@ -189,10 +207,10 @@ class TrackClient:
     retry_s
         How long a failed fetch is remembered before the store is asked again [s].
     refresh_s
-        How long a fetched chunk is used before :meth:`fetch` asks for it again [s] (a
-        failed refresh keeps the cached chunk; a reply that differs replaces it).
+        How often :meth:`fetch` checks the store's version of a cached route [s] (a check
+        without an answer keeps the cache; a changed version drops it).
     clock
-        Monotonic clock [s] (for retry_s).
+        Monotonic clock [s] (for retry_s and refresh_s).
     """
 
     def __init__(
@@ -217,19 +235,22 @@ class TrackClient:
             raise TrackError(f"max_chunks must be an integer >= 1, got {max_chunks!r}")
         if not (isinstance(retry_s, int | float) and retry_s >= 0):
             raise TrackError(f"retry_s must be >= 0 s, got {retry_s!r}")
+        if not (isinstance(refresh_s, int | float) and refresh_s >= 0):
+            raise TrackError(f"refresh_s must be >= 0 s, got {refresh_s!r}")
         self._query, self.fleet = query, fleet
         self.chunk_m, self.timeout_s = float(chunk_m), float(timeout_s)
         self.max_chunks, self.retry_s = max_chunks, float(retry_s)
         self._clock = clock
         self._chunks: collections.OrderedDict[tuple[str, int], Track] = collections.OrderedDict()
         self._failed: dict[tuple[str, int], tuple[float, TrackError]] = {}
-        #: when each cached chunk is asked for again [clock s]
-        self._stale: dict[tuple[str, int], float] = {}
+        #: the store's version of each cached route, and when it is checked next [clock s]
+        self._versions: dict[str, str] = {}
+        self._check_at: dict[str, float] = {}
         self.refresh_s = float(refresh_s)
-        #: queries sent (cache misses, retries and refreshes)
+        #: queries sent (cache misses, retries and version checks)
         self.queries = 0
-        #: replies refused as implausible, queries refused for disagreeing replies, cached
-        #: chunks replaced by a refresh that differed
+        #: replies refused as implausible (a checksum mismatch among them), queries refused
+        #: for disagreeing replies, routes whose cache was dropped for a change of version
         self.invalid = self.conflicts = self.refreshed = 0
 
     # -- one query ---------------------------------------------------------------------
@@ -239,10 +260,13 @@ class TrackClient:
 
         Raises TrackError with the store's reason, or when no store answers.
         """
-        sel = selector(self.fleet, route, from_m, to_m)
+        return self._get(route, from_m, to_m)[1]
+
+    def _replies(self, sel: str, route: str, from_m: float, to_m: float):
+        """The good chunks of one query and the errors of the others (refused ones counted)."""
         self.queries += 1
-        errors = []
-        good: list[tuple[TrackChunk, Track]] = []
+        errors: list[str] = []
+        good: list[TrackChunk] = []
         for item in self._query(sel, self.timeout_s):
             reply = item if isinstance(item, Reply) else Reply(item[0], item[1])
             if reply.error is not None:
@@ -258,19 +282,23 @@ class TrackClient:
                 self.invalid += 1
                 errors.append(f"bad_reply: {problem}")
                 continue
+            good.append(chunk)
+        if len(good) > 1 and any(not _same(good[0], c) for c in good[1:]):
+            self.conflicts += 1
+            raise TrackError(
+                f"track store: track_conflict: {len(good)} replies to {sel} disagree; "
+                "none taken (with --secure only the track store may answer)"
+            )
+        return good[0] if good else None, errors
+
+    def _get(self, route: str, from_m: float, to_m: float) -> tuple[TrackChunk, Track]:
+        sel = selector(self.fleet, route, from_m, to_m)
+        chunk, errors = self._replies(sel, route, from_m, to_m)
+        if chunk is not None:
             try:
-                good.append((chunk, chunk_to_track(chunk)))
+                return chunk, chunk_to_track(chunk)
             except TrackError as exc:
-                errors.append(f"bad_reply: {exc}")
-        if good:
-            first = good[0][0]
-            if any(not _same(first, c) for c, _ in good[1:]):
-                self.conflicts += 1
-                raise TrackError(
-                    f"track store: track_conflict: {len(good)} replies to {sel} disagree; "
-                    "none taken (with --secure only the track store may answer)"
-                )
-            return good[0][1]
+                errors.insert(0, f"bad_reply: {exc}")
         if errors:
             reason, detail = parse_error(errors[0])
             raise TrackError(f"track store: {reason}: {detail} (query {sel})")
@@ -279,16 +307,67 @@ class TrackClient:
             f"`railgrip trackstore --tracks FILE.npz --fleet {self.fleet}` serving route {route!r}"
         )
 
+    # -- versions ------------------------------------------------------------------------
+
+    def version(self, route: str) -> str | None:
+        """The store's version of ``route`` that the cached chunks are of (None: none cached)."""
+        return self._versions.get(route)
+
+    def _drop_route(self, route: str) -> None:
+        for key in [k for k in self._chunks if k[0] == route]:
+            del self._chunks[key]
+        for key in [k for k in self._failed if k[0] == route]:
+            del self._failed[key]
+        self._versions.pop(route, None)
+        self._check_at.pop(route, None)
+
+    def _take(self, route: str, k: int, chunk: TrackChunk, track: Track, now: float) -> None:
+        """Cache a fetched chunk; one of another version than the route's cache replaces it."""
+        known = self._versions.get(route)
+        if known is not None and known != chunk.version:
+            self._drop_route(route)
+            self.refreshed += 1
+        if route not in self._versions:
+            self._versions[route] = chunk.version
+            self._check_at[route] = now + self.refresh_s
+        self._failed.pop((route, k), None)
+        self._chunks[(route, k)] = track
+        while len(self._chunks) > self.max_chunks:
+            gone = self._chunks.popitem(last=False)[0][0]
+            if not any(r == gone for r, _ in self._chunks):
+                self._versions.pop(gone, None)
+                self._check_at.pop(gone, None)
+
+    def check_version(self, route: str) -> bool:
+        """Ask the store for the version of ``route`` now (one query of a zero-length range
+        at a cached chunk's first sample); drop the route's chunks when it differs or the
+        store no longer has them (counted in ``refreshed``). True when they were dropped.
+        No answer, or disagreeing answers, keep the cache."""
+        known = self._versions.get(route)
+        if known is None:
+            return False
+        self._check_at[route] = self._clock() + self.refresh_s
+        x = next(t.x0_m for (r, _), t in reversed(self._chunks.items()) if r == route)
+        try:
+            chunk, errors = self._replies(selector(self.fleet, route, x, x), route, x, x)
+        except TrackError:
+            return False  # disagreeing replies (counted in conflicts)
+        if chunk is not None:
+            changed = chunk.version != known
+        else:
+            changed = any(parse_error(e)[0] in _GONE for e in errors)
+        if changed:
+            self._drop_route(route)
+            self.refreshed += 1
+        return changed
+
     # -- cached lookup -------------------------------------------------------------------
 
-    def _chunk(self, route: str, k: int, ask: bool = True, refresh: bool = False) -> Track:
+    def _chunk(self, route: str, k: int, ask: bool = True) -> Track:
         key = (route, k)
         track = self._chunks.get(key)
         if track is not None:
             self._chunks.move_to_end(key)
-            if refresh and self._clock() >= self._stale.get(key, math.inf):
-                self._refresh(key, track)
-                track = self._chunks[key]
             return track
         failed = self._failed.get(key)
         now = self._clock()
@@ -300,29 +379,15 @@ class TrackClient:
                 "was not fetched; fetch the range before a cached lookup"
             )
         try:
-            track = self.get(route, k * self.chunk_m, (k + 1) * self.chunk_m)
+            chunk, track = self._get(route, k * self.chunk_m, (k + 1) * self.chunk_m)
         except TrackError as exc:
+            self._failed.pop(key, None)
             self._failed[key] = (now + self.retry_s, exc)
+            while len(self._failed) > MAX_FAILED:
+                del self._failed[next(iter(self._failed))]
             raise
-        self._failed.pop(key, None)
-        self._chunks[key] = track
-        self._stale[key] = now + self.refresh_s
-        while len(self._chunks) > self.max_chunks:
-            self._stale.pop(self._chunks.popitem(last=False)[0], None)
+        self._take(route, k, chunk, track, now)
         return track
-
-    def _refresh(self, key: tuple[str, int], track: Track) -> None:
-        route, k = key
-        self._stale[key] = self._clock() + self.refresh_s
-        try:
-            new = self.get(route, k * self.chunk_m, (k + 1) * self.chunk_m)
-        except TrackError:
-            return  # the cached chunk stays until the store answers again
-        if (new.x0_m, new.dx_m) != (track.x0_m, track.dx_m) or not np.array_equal(
-            new.d_m, track.d_m
-        ):
-            self._chunks[key] = new
-            self.refreshed += 1
 
     def lookup(self, route: str, x) -> np.ndarray:
         """d(x) [m] of ``route`` at chainage ``x`` [m] (any shape; an array of that shape).
@@ -366,12 +431,16 @@ class TrackClient:
 
     def fetch(self, route: str, from_m: float, to_m: float) -> None:
         """Ask for every chunk of ``route`` overlapping [from_m, to_m] [m] that is not cached
-        (a failure is remembered for ``retry_s``, as by :meth:`lookup`; nothing is raised)."""
+        (a failure is remembered for ``retry_s``, as by :meth:`lookup`; nothing is raised),
+        after checking the route's version when ``refresh_s`` has passed since the last check
+        (:meth:`check_version`)."""
         if not (math.isfinite(from_m) and math.isfinite(to_m)) or from_m > to_m:
             return
+        if self._clock() >= self._check_at.get(route, math.inf):
+            self.check_version(route)
         for k in range(math.floor(from_m / self.chunk_m), math.floor(to_m / self.chunk_m) + 1):
             try:
-                self._chunk(route, k, refresh=True)
+                self._chunk(route, k)
             except TrackError:
                 pass  # remembered in _failed: a cached lookup there raises it
 
@@ -397,7 +466,8 @@ class TrackClient:
         """Forget every cached chunk and failure."""
         self._chunks.clear()
         self._failed.clear()
-        self._stale.clear()
+        self._versions.clear()
+        self._check_at.clear()
 
     @property
     def cached(self) -> list[tuple[str, float, float]]:

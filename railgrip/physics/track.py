@@ -42,7 +42,12 @@ a different realisation, not a prefix. Synthesise the whole route once and ``sli
 
 Track file (``save`` / ``load``): one ``.npz`` (numpy only, no pickle) holding any number of
 routes; the member ``index`` is a JSON string with the format name, the format version and,
-per route, its chainage grid and provenance metadata; ``d_<i>`` holds route i's samples.
+per route, its chainage grid, provenance metadata and ``sha256``, the route's
+:func:`railgrip.records.track_checksum` (:func:`checksum`); ``d_<i>`` holds route i's samples.
+Two checks make a damaged file an error at load, never data: the zip's CRC-32 of every member
+(a flipped byte, a truncated file) and the route's ``sha256`` over its grid and samples (a
+member replaced or edited, a grid that does not match its samples); a file without ``sha256``
+is read on the CRC-32 alone.
 
 Curves. A route may carry its horizontal curvature kappa(x) [1/m] (positive: the track turns
 left looking towards increasing chainage) and its cant h(x) [m] (the height of the right
@@ -75,6 +80,7 @@ import scipy.fft
 from railgrip.errors import ConfigError, ParameterError, TrackError
 from railgrip.physics.params import irregularity_std
 from railgrip.physics.params import param as _p
+from railgrip.records import track_checksum
 
 #: Name and version written into every track file; ``load`` refuses anything else.
 TRACK_FILE_FORMAT = "railgrip-track"
@@ -776,6 +782,14 @@ def _as_tracks(track_or_tracks) -> list[Track]:
     return items
 
 
+def checksum(track: Track) -> str:
+    """:func:`railgrip.records.track_checksum` of a whole track (route, grid, d, curvature,
+    cant): the ``sha256`` of its entry in a track file and the track store's route version."""
+    return track_checksum(
+        track.route, track.x0_m, track.dx_m, track.d_m, track.curvature_per_m, track.cant_m
+    )
+
+
 def save(track_or_tracks, path) -> None:
     """Write one or more routes to a track file ``path`` (.npz, no pickle), atomically."""
     tracks = _as_tracks(track_or_tracks)
@@ -789,7 +803,14 @@ def save(track_or_tracks, path) -> None:
     arrays = {}
     for i, t in enumerate(tracks):
         index["routes"].append(
-            {"route": t.route, "x0_m": t.x0_m, "dx_m": t.dx_m, "n": len(t), "meta": t.meta}
+            {
+                "route": t.route,
+                "x0_m": t.x0_m,
+                "dx_m": t.dx_m,
+                "n": len(t),
+                "meta": t.meta,
+                "sha256": checksum(t),
+            }
         )
         arrays[f"d_{i}"] = np.asarray(t.d_m, dtype=np.float64)
         for prefix, v in (("kappa", t.curvature_per_m), ("cant", t.cant_m)):
@@ -862,7 +883,7 @@ def load(path) -> dict[str, Track]:
                         f"and shape {v.shape}, expected float64 of shape {d.shape}"
                     )
                 curving[name] = v
-            out[r["route"]] = Track(
+            track = Track(
                 route=r["route"],
                 x0_m=r["x0_m"],
                 dx_m=r["dx_m"],
@@ -870,6 +891,14 @@ def load(path) -> dict[str, Track]:
                 meta=r["meta"],
                 **curving,
             )
+            digest = r.get("sha256")  # absent: a file written without it (the CRC-32 only)
+            if digest is not None and digest != checksum(track):
+                raise TrackError(
+                    f"track file {path}: route {r['route']!r} fails its checksum (sha256 "
+                    f"{str(digest)[:12]}... in the index, {checksum(track)[:12]}... in the data): "
+                    "the file is damaged; rebuild it"
+                )
+            out[r["route"]] = track
     except (KeyError, TypeError) as e:
         raise TrackError(f"track file {path}: index and arrays do not match ({e!r})") from None
     return out

@@ -199,7 +199,7 @@ def assert_creep_equal(got, want):
 
 def test_a_flat_track_from_a_second_queryable_is_refused(pipe, recording):
     """The first test of the module: lsq asks for route ref's d(x) while the forger is up."""
-    flat = TrackChunk(route="ref", x0_m=0.0, dx_m=0.25, d_m=np.zeros(8001), source="forger")
+    flat = TrackChunk.sealed(route="ref", x0_m=0.0, dx_m=0.25, d_m=np.zeros(8001), source="forger")
 
     def answer(request, responder):
         with responder:

@@ -4,6 +4,7 @@ in memory; the store as a threaded Service on the fake bus."""
 from __future__ import annotations
 
 import argparse
+import json
 import os
 from pathlib import Path
 
@@ -24,8 +25,8 @@ from railgrip.io.trackclient import (
     selector,
     track_client,
 )
-from railgrip.physics.track import Track, load, save
-from railgrip.records import TrackChunk
+from railgrip.physics.track import Track, checksum, load, save
+from railgrip.records import TrackChunk, track_checksum
 from tests.conftest import wait_until
 
 REC = Path(__file__).resolve().parents[2] / "recordings"
@@ -253,6 +254,7 @@ def test_selector_and_error_parsing():
         ({"timeout_s": 0}, "timeout_s"),
         ({"max_chunks": 0}, "max_chunks"),
         ({"retry_s": -1}, "retry_s"),
+        ({"refresh_s": -1}, "refresh_s"),
     ],
 )
 def test_client_options_are_validated(kw, match):
@@ -306,3 +308,105 @@ def test_cli_options():
     a = p.parse_args(["--tracks", "a.npz", "--tracks", "b.npz", "--fleet", "demo"])
     assert a.tracks == [Path("a.npz"), Path("b.npz")] and a.fleet == "demo"
     assert p.parse_args([]).tracks is None
+
+
+# --------------------------------------------------------------------------------------
+# Versions and checksums
+# --------------------------------------------------------------------------------------
+
+
+def test_every_chunk_carries_the_route_version_and_its_own_checksum(tmp_path, store):
+    ((_, chunk),) = trackstore.answer(store, req("long", from_m=1000.0, to_m=1500.0))
+    whole = store.tracks["long"]
+    # the version is the checksum of the whole route, the one in the track file's index
+    assert chunk.version == checksum(whole) == store.version("long")
+    with np.load(tmp_path / "tracks.npz") as z:
+        index = json.loads(str(z["index"][()]))
+    assert [r["sha256"] for r in index["routes"]] == [checksum(whole), store.version("short")]
+    # the chunk's checksum is over its own samples: recomputed from the route's grid
+    ref = whole.slice(1000.0, 1500.0)
+    assert chunk.checksum == track_checksum("long", ref.x0_m, ref.dx_m, ref.d_m)
+    assert chunk.checksum == chunk.content_checksum() != chunk.version
+    # the version check: a zero-length range answers two samples with the same version
+    ((_, small),) = trackstore.answer(store, req("long", from_m=1000.0, to_m=1000.0))
+    assert small.d_m.size == 2 and small.version == chunk.version
+
+
+def test_a_store_restarted_with_a_changed_file_is_taken_up_at_the_next_version_check(tmp_path):
+    path = tmp_path / "t.npz"
+    old, new = long_track(seed=7), long_track(seed=12)
+    save(old, path)
+    serving = [trackstore.local_query(trackstore.StoreState.load([path]))]
+    now = [0.0]
+    client = TrackClient(
+        lambda s, t: serving[0](s, t), "f", chunk_m=1000.0, clock=lambda: now[0], refresh_s=30.0
+    )
+    x = np.array([10.0, 1500.0])
+    client.fetch("long", 0.0, 1600.0)
+    assert np.array_equal(client.cached_lookup("long", x), old.d_at(x))
+    assert client.queries == 2 and client.version("long") == checksum(old)
+    # the store is killed; its file changes; a version check without an answer keeps the data
+    serving[0] = lambda s, t: []
+    save(new, path)
+    now[0] = 31.0
+    client.fetch("long", 0.0, 1600.0)
+    assert np.array_equal(client.cached_lookup("long", x), old.d_at(x))
+    assert client.queries == 3 and client.refreshed == 0
+    # the store starts again on the changed file: up to the next check the cache serves
+    serving[0] = trackstore.local_query(trackstore.StoreState.load([path]))
+    now[0] = 60.0
+    client.fetch("long", 0.0, 1600.0)
+    assert np.array_equal(client.cached_lookup("long", x), old.d_at(x)) and client.queries == 3
+    # the next check sees the new version: the route is dropped and its chunks fetched again
+    now[0] = 61.5
+    client.fetch("long", 0.0, 1600.0)
+    assert np.array_equal(client.cached_lookup("long", x), new.d_at(x))
+    assert client.refreshed == 1 and client.queries == 6 and client.version("long") == checksum(new)
+
+
+def test_a_chunk_of_a_new_version_replaces_the_route_cache_at_once(tmp_path):
+    path = tmp_path / "t.npz"
+    save(long_track(seed=7), path)
+    st = trackstore.StoreState.load([path])
+    client = TrackClient(trackstore.local_query(st), "f", chunk_m=1000.0, clock=lambda: 0.0)
+    client.fetch("long", 0.0, 10.0)
+    save(long_track(seed=12), path)
+    os.utime(path, ns=(1, 10**18))
+    st, _ = trackstore.tick(st, 0)  # the store reloads its file
+    client.fetch("long", 1500.0, 1600.0)  # a chunk not cached: it comes with the new version
+    assert client.refreshed == 1 and [c[1] for c in client.cached] == [1000.0]
+    x = np.array([10.0, 1500.0])
+    client.fetch("long", 0.0, 1600.0)  # the first chunk again, of the new version
+    assert np.array_equal(client.cached_lookup("long", x), long_track(seed=12).d_at(x))
+
+
+def _rewrite_member(src: Path, dst: Path, name: str, value: np.ndarray) -> None:
+    with np.load(src) as z:
+        members = dict(z.items())
+    members[name] = value
+    with open(dst, "wb") as f:
+        np.savez(f, **members)
+
+
+def test_a_corrupt_or_truncated_track_file_stops_the_store_with_a_one_line_error(tmp_path, capsys):
+    from railgrip.cli import main
+
+    good = tmp_path / "good.npz"
+    save(long_track(), good)
+    data = good.read_bytes()
+    truncated, flipped, edited = (tmp_path / f"{n}.npz" for n in ("cut", "flip", "edit"))
+    truncated.write_bytes(data[: len(data) // 2])
+    i = data.index(long_track().d_m[5000].tobytes())  # a sample of d_0, inside the zip
+    flipped.write_bytes(data[:i] + bytes([data[i] ^ 0x01]) + data[i + 1 :])
+    d = long_track().d_m.copy()
+    d[5000] += 1e-4  # one sample changed, the zip rewritten around it (its CRC-32 is right)
+    _rewrite_member(good, edited, "d_0", d)
+    for path, text in (
+        (truncated, "is corrupt or not a .npz track file"),
+        (flipped, "Bad CRC-32 for file 'd_0.npy'"),
+        (edited, "route 'long' fails its checksum"),
+    ):
+        assert main(["trackstore", "--tracks", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and str(path) in err and text in err, err
+        assert err.startswith("railgrip trackstore: error: track file ")

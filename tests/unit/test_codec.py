@@ -96,7 +96,9 @@ def examples() -> list:
             features={"z0": 0.91, "pole_freq_hz": 1.7, "f11": None},
             origin_ns=12,
         ),
-        TrackChunk(route="r1", x0_m=0.0, dx_m=0.25, d_m=rng.normal(0, 1e-3, 64), source="test"),
+        TrackChunk.sealed(
+            route="r1", x0_m=0.0, dx_m=0.25, d_m=rng.normal(0, 1e-3, 64), source="test"
+        ),
         NetworkSegment(
             fleet="demo",
             route="r1",
@@ -194,8 +196,9 @@ def test_round_trip(msg):
             np.testing.assert_array_equal(a, b)
         else:
             assert type(b) is type(a) and b == a
-    # Alert/2: alerts with a lifecycle; TrackChunk/2: the route's curvature and cant
-    version = 2 if isinstance(msg, Alert | TrackChunk) else 1
+    # Alert/2: alerts with a lifecycle; TrackChunk/3: the route's curvature and cant (2), its
+    # version and the chunk's checksum (3)
+    version = 3 if isinstance(msg, TrackChunk) else 2 if isinstance(msg, Alert) else 1
     assert wire(msg)["schema"] == msg.SCHEMA == f"railgrip.{type(msg).__name__}/{version}"
 
 
@@ -398,6 +401,8 @@ def test_bad_value():
         ),
         (7, "rejected", {"x": -1}, "bad_value: ServiceStats.rejected['x'] is -1, expected 0.."),
         (4, "dx_m", -0.25, "bad_value: TrackChunk.dx_m is -0.25, expected > 0.0"),
+        (4, "checksum", "ab12", "bad_value: TrackChunk.checksum is 'ab12', expected 64 lowercase"),
+        (4, "version", "A" * 64, "bad_value: TrackChunk.version is 'AAAA"),
     ]
     for idx, key, value, text in cases:
         d = wire(examples()[idx])

@@ -424,7 +424,7 @@ def chunk_reply(d, route="r", key=None, x0=0.0, dx=0.25):
     from railgrip.io.trackclient import Reply
     from railgrip.records import TrackChunk
 
-    msg = TrackChunk(route=route, x0_m=x0, dx_m=dx, d_m=np.asarray(d, float), source="t")
+    msg = TrackChunk.sealed(route=route, x0_m=x0, dx_m=dx, d_m=np.asarray(d, float), source="t")
     return Reply(key or keys.track_key("f", route), codec.encode(msg))
 
 
@@ -461,7 +461,27 @@ def test_disagreeing_track_replies_are_refused_and_the_good_one_taken_alone():
     assert alone.lookup("r", np.array([0.25]))[0] == track_d(0)[1]
 
 
-def test_a_cached_chunk_is_refreshed_and_replaced_when_the_store_changes():
+def test_a_chunk_whose_samples_fail_its_checksum_is_refused_counted_and_not_cached():
+    from railgrip.errors import TrackError
+    from railgrip.io.trackclient import Reply, TrackClient
+
+    genuine = chunk_reply(track_d(0))
+    wire = msgpack.unpackb(genuine.payload)
+    d = np.frombuffer(wire["d_m"]["data"], "<f8").copy()
+    d[1000] += 1e-4  # one sample changed on the way (0.1 mm, a plausible irregularity)
+    wire["d_m"]["data"] = d.tobytes()
+    tampered = Reply(genuine.key, msgpack.packb(wire, use_bin_type=True))
+    served = [tampered]
+    client = TrackClient(lambda s, t: list(served), "f", clock=lambda: 0.0, retry_s=0.0)
+    with pytest.raises(TrackError, match="checksum mismatch"):
+        client.lookup("r", np.array([250.0]))
+    assert client.invalid == 1 and client.cached == [] and client.version("r") is None
+    served[:] = [genuine]  # the genuine reply is taken on the next ask
+    assert client.lookup("r", np.array([250.0]))[0] == track_d(0)[1000]
+    assert client.invalid == 1 and len(client.cached) == 1
+
+
+def test_a_route_is_fetched_again_when_the_store_version_changes_only():
     from railgrip.io.trackclient import TrackClient
 
     now = [0.0]
@@ -469,18 +489,22 @@ def test_a_cached_chunk_is_refreshed_and_replaced_when_the_store_changes():
     client = TrackClient(lambda s, t: list(served), "f", clock=lambda: now[0], refresh_s=30.0)
     client.fetch("r", 0.0, 10.0)
     assert client.cached_lookup("r", np.array([0.25]))[0] == track_d(0)[1]
+    now[0] = 31.0  # a version check, the same version: nothing fetched again
+    client.fetch("r", 0.0, 10.0)
+    assert client.queries == 2 and client.refreshed == 0
     served[:] = [chunk_reply(track_d(2))]  # the store's data changed
-    now[0] = 29.0
+    now[0] = 60.0  # before the next check the cache is used as it is
     client.fetch("r", 0.0, 10.0)
-    assert client.cached_lookup("r", np.array([0.25]))[0] == track_d(0)[1] and client.queries == 1
-    now[0] = 31.0
+    assert client.cached_lookup("r", np.array([0.25]))[0] == track_d(0)[1] and client.queries == 2
+    now[0] = 62.0  # the check sees the new version: the route is dropped and fetched again
     client.fetch("r", 0.0, 10.0)
     assert client.cached_lookup("r", np.array([0.25]))[0] == track_d(2)[1]
-    assert client.refreshed == 1 and client.queries == 2
+    assert client.refreshed == 1 and client.queries == 4
     served[:] = []  # the store went away: the cached chunk stays
-    now[0] = 70.0
+    now[0] = 100.0
     client.fetch("r", 0.0, 10.0)
     assert client.cached_lookup("r", np.array([0.25]))[0] == track_d(2)[1]
+    assert client.refreshed == 1 and client.queries == 5
 
 
 # -- scenario and pipeline files --------------------------------------------------------------

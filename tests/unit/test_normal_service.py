@@ -136,7 +136,7 @@ def test_track_chunks_carry_curvature_and_cant_from_the_track_file(tmp_path):
 
 def test_a_chunk_with_curvature_of_another_length_is_refused():
     with pytest.raises(MessageError) as err:
-        TrackChunk(
+        TrackChunk.sealed(
             route="c", x0_m=0.0, dx_m=0.1, d_m=np.zeros(5), source="t", curvature_per_m=np.zeros(4)
         )
     assert err.value.reason == "bad_shape"
