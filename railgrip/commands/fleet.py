@@ -9,6 +9,7 @@
     railgrip fleet generate --seed 7 --out gen7.toml             # a random valid scenario
     railgrip fleet bench --seeds 1-20 --jobs 2 --out out/bench   # offline over many seeds
     railgrip fleet soak --train-km 2000 --seed 1 --out out/soak  # false alarms, no patches
+    railgrip fleet bench --profile service --seeds 1-20 --jobs 2 --out out/bench   # in service
 
 What ``DIR`` holds after each: :mod:`railgrip.orchestrate.fleetdir`. A run's results appear
 only once it is complete (``DIR/run.json``), and ``score`` refuses a folder without one.
@@ -30,7 +31,9 @@ examples:
   railgrip fleet score out/demo                                score.json against the truth
   railgrip fleet generate --seed 7 --out gen7.toml             a random valid scenario
   railgrip fleet bench --seeds 1-20 --jobs 2 --out out/bench   offline over many seeds
-  railgrip fleet soak --train-km 2000 --seed 1 --out out/soak  false alarms, no patches"""
+  railgrip fleet soak --train-km 2000 --seed 1 --out out/soak  false alarms, no patches
+  railgrip fleet bench --profile service --seeds 1-20 --out out/bench
+                                         curves, stations, line speeds (bench_service.json)"""
 
 
 def configure(parser) -> None:
@@ -162,20 +165,42 @@ GENERATE_OPTIONS = (
     ("--pair-gap", "pair_gap_m", float, "M", "gap between the patches of a close pair [m]"),
     ("--patch-length", "patch_m", _span, "MIN-MAX", "patch lengths [m]"),
     ("--route-length", "route_m", _span, "MIN-MAX", "route lengths [m]"),
-    ("--speeds", "speed_mps", _span, "MIN-MAX", "train speeds [m/s]"),
+    ("--speeds", "speed_mps", _span, "MIN-MAX", "constant train speeds, lab profile [m/s]"),
 )
+#: the service profile's options: (flag, ServiceConfig field, type, metavar, help)
+SERVICE_OPTIONS = (
+    ("--line-speeds", "line_speed_mps", _span, "MIN-MAX", "line speeds [m/s]"),
+    ("--radii", "radius_m", _span, "MIN-MAX", "curve radii [m]"),
+    ("--cant", "cant_mm", _span, "MIN-MAX", "cant of the curves [mm]"),
+    ("--rates", "rate_mps2", _span, "MIN-MAX", "acceleration and braking rates [m/s^2]"),
+    ("--dwell", "dwell_s", _span, "MIN-MAX", "station dwell times [s]"),
+)
+
+
+def _shown(v) -> str:
+    return f"{v[0]:g}-{v[1]:g}" if isinstance(v, tuple) else f"{v:g}"
 
 
 def add_generate_options(p) -> None:
     """The options of :class:`railgrip.fleet.generate.GenerateConfig` (generate, bench,
     soak); defaults are the config's."""
-    from railgrip.fleet.generate import GenerateConfig
+    from railgrip.fleet.generate import PROFILES
 
-    d = GenerateConfig()
+    lab, svc = PROFILES["lab"], PROFILES["service"]
     g = p.add_argument_group("scenario generator")
+    g.add_argument(
+        "--profile",
+        dest="gen_profile",
+        choices=sorted(PROFILES),
+        default="lab",
+        help="lab: constant-speed trains on straight track (the default); service: curves "
+        "with transitions and cant, stations where trains stop, line speeds, patches in "
+        "curves and at stations too (railgrip/fleet/generate.py); the defaults below are "
+        "the lab profile's, the service profile's where they differ are in brackets",
+    )
     for flag, name, kind, metavar, text in GENERATE_OPTIONS:
-        v = getattr(d, name)
-        shown = f"{v[0]:g}-{v[1]:g}" if isinstance(v, tuple) else f"{v:g}"
+        a, b = getattr(lab, name), getattr(svc, name)
+        shown = _shown(a) + ("" if a == b else f" [service: {_shown(b)}]")
         g.add_argument(
             flag, dest=f"gen_{name}", type=kind, metavar=metavar, help=f"{text} (default: {shown})"
         )
@@ -185,38 +210,83 @@ def add_generate_options(p) -> None:
         metavar="LIST",
         help="irregularity scales to draw from, comma separated (default: half,full,double)",
     )
+    for flag, name, kind, metavar, text in SERVICE_OPTIONS:
+        shown = _shown(getattr(svc.service, name))
+        g.add_argument(
+            flag,
+            dest=f"gen_service_{name}",
+            type=kind,
+            metavar=metavar,
+            help=f"{text}, service profile (default: {shown})",
+        )
 
 
 def generate_config(args, *, no_patches: bool = False):
-    """The GenerateConfig of the command line (the config's defaults where not given)."""
+    """The GenerateConfig of the command line (the profile's defaults where not given)."""
     from dataclasses import replace
 
-    from railgrip.fleet.generate import GenerateConfig
+    from railgrip.errors import ConfigError
+    from railgrip.fleet.generate import PROFILES
 
+    profile = getattr(args, "gen_profile", "lab")
+    base = PROFILES[profile]
     over = {}
-    for _, name, *_ in GENERATE_OPTIONS:
+    for flag, name, *_ in GENERATE_OPTIONS:
         v = getattr(args, f"gen_{name}")
         if v is not None:
+            if name == "speed_mps" and base.service is not None:
+                raise ConfigError(
+                    f"{flag} sets the lab profile's constant train speeds; the service "
+                    "profile's trains follow the line speeds: give --line-speeds MIN-MAX"
+                )
             over[name] = v
     if args.gen_scales is not None:
         over["scales"] = tuple(s.strip() for s in args.gen_scales.split(",") if s.strip())
-    cfg = GenerateConfig(**over)
+    svc = {}
+    for flag, name, *_ in SERVICE_OPTIONS:
+        v = getattr(args, f"gen_service_{name}", None)
+        if v is not None:
+            if base.service is None:
+                raise ConfigError(f"{flag} applies to the service profile: add --profile service")
+            svc[name] = v
+    if svc:
+        over["service"] = replace(base.service, **svc)
+    cfg = replace(base, **over)
     return replace(cfg, patches=0, close_pairs=0) if no_patches else cfg
 
 
 def generate_flags(cfg) -> str:
-    """The generator options that give ``cfg`` (only those that differ from the defaults)."""
-    from railgrip.fleet.generate import GenerateConfig
+    """The generator options that give ``cfg`` (only those that differ from its profile's
+    defaults, after ``--profile service`` for that profile)."""
+    from railgrip.fleet.generate import PROFILES
 
-    d = GenerateConfig()
-    flags = []
+    d = PROFILES[cfg.profile]
+    flags = [] if cfg.service is None else ["--profile service"]
     for flag, name, *_ in GENERATE_OPTIONS:
         v = getattr(cfg, name)
         if v != getattr(d, name):
-            flags.append(f"{flag} {v[0]:g}-{v[1]:g}" if isinstance(v, tuple) else f"{flag} {v:g}")
+            flags.append(f"{flag} {_shown(v)}")
     if cfg.scales != d.scales:
         flags.append(f"--scales {','.join(cfg.scales)}")
+    if cfg.service is not None:
+        for flag, name, *_ in SERVICE_OPTIONS:
+            v = getattr(cfg.service, name)
+            if v != getattr(d.service, name):
+                flags.append(f"{flag} {_shown(v)}")
+        other = [
+            k
+            for k, v in cfg.service.to_dict().items()
+            if v != getattr(d.service, k) and k not in {n for _, n, *_ in SERVICE_OPTIONS}
+        ]
+        if other:
+            flags.append(f"(service options {other} differ: no flag gives them)")
     return " ".join(flags)
+
+
+def _stem(kind: str, cfg) -> str:
+    """The file name stem of a bench or soak: ``bench`` / ``soak`` for the lab profile,
+    ``bench_service`` / ``soak_service`` for the service profile (one folder holds both)."""
+    return kind if cfg.service is None else f"{kind}_{cfg.profile}"
 
 
 def configure_generated(sub) -> None:
@@ -230,9 +300,11 @@ def configure_generated(sub) -> None:
         description="Write a random but valid scenario of seed N to FILE: routes of mixed "
         "irregularity scales, low and very low patches of 50-400 m (close pairs among them), "
         "some appearing or clearing during the run, trains at mixed speeds in both directions "
-        "with odometry errors. The same seed and options give the same file.",
+        "with odometry errors; with --profile service, curves, stations, line speeds and "
+        "timetabled trains that stop and start. The same seed and options give the same file.",
         epilog="examples:\n  railgrip fleet generate --seed 7 --out gen7.toml\n"
-        "  railgrip fleet generate --seed 3 --trains 40 --patches 10 --out dense.toml",
+        "  railgrip fleet generate --seed 3 --trains 40 --patches 10 --out dense.toml\n"
+        "  railgrip fleet generate --seed 7 --profile service --out service7.toml",
     )
     p.add_argument("--seed", type=int, required=True, metavar="N", help="the scenario's seed")
     p.add_argument("--out", type=Path, required=True, metavar="FILE", help="file to write")
@@ -246,7 +318,8 @@ def configure_generated(sub) -> None:
         description="Generate the scenario of every seed, run it through the offline chain "
         "(the picture of the real pipeline, in this process or in --jobs worker processes), "
         "score it and write DIR/bench.json (every seed's score and the distribution of every "
-        f"score over the seeds) and DIR/bench.md. Seeds {held} are held out from tuning: "
+        f"score over the seeds) and DIR/bench.md (with --profile service, "
+        f"DIR/bench_service.json and .md). Seeds {held} are held out from tuning: "
         "report on them. Exit status 1 if a seed failed (it is counted and reported).",
         epilog="examples:\n  railgrip fleet bench --seeds 1-20 --jobs 2 --out out/bench\n"
         f"  railgrip fleet bench --seeds {held} --jobs 2 --out bench/fleet",
@@ -262,8 +335,9 @@ def configure_generated(sub) -> None:
         help="false alarms per 1000 train-km on patch-free scenarios",
         description="Generate patch-free scenarios (seeds 1000 N, 1000 N + 1, ...) until "
         "their train-km reach --train-km, run each through the offline chain and write "
-        "DIR/soak.json: the false alarms per 1000 train-km, their count, the train-km per "
-        "irregularity scale and speed, and where each false alarm was. Exit status 1 if a "
+        "DIR/soak.json (with --profile service, DIR/soak_service.json): the false alarms per "
+        "1000 train-km, their count, the train-km per irregularity scale, speed, track "
+        "(curve or straight) and motion, and where each false alarm was. Exit status 1 if a "
         "scenario failed.",
         epilog="example:\n  railgrip fleet soak --train-km 2000 --seed 1 --jobs 2 --out out/soak",
     )
@@ -340,11 +414,12 @@ def cmd_bench(args) -> int:
         f"railgrip fleet generate --seed N{' ' + flags if flags else ''} --out gen.toml && "
         "railgrip fleet run gen.toml --out DIR --offline"
     )
-    write_text(out / "bench.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    stem = _stem("bench", cfg)
+    write_text(out / f"{stem}.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
     md = format_bench(doc)
-    write_text(out / "bench.md", md)
+    write_text(out / f"{stem}.md", md)
     print(md, end="")
-    print(f"written: {out / 'bench.json'}, {out / 'bench.md'}")
+    print(f"written: {out / f'{stem}.json'}, {out / f'{stem}.md'}")
     return 1 if doc["n_failed"] else 0
 
 
@@ -376,8 +451,9 @@ def cmd_soak(args) -> int:
     results = run_seeds([s for s, _ in parts], cfg, jobs=args.jobs, progress=_log)
     doc = summarise_soak(results, cfg, args.train_km, command)
     doc.update(_timing(args.jobs, time.monotonic() - t0, load0))
-    write_text(out / "soak.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    stem = _stem("soak", cfg)
+    write_text(out / f"{stem}.json", json.dumps(doc, indent=1, allow_nan=False) + "\n")
     text = format_soak(doc)
     print(text, end="")
-    print(f"written: {out / 'soak.json'}")
+    print(f"written: {out / f'{stem}.json'}")
     return 1 if doc["n_failed"] else 0

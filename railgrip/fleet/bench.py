@@ -22,7 +22,12 @@ The summary (:func:`summarise`) holds
 - ``pooled``: the figures over every patch, region and train-km of all seeds together
   (recall = found / observable, precision = true regions / regions, false alarms per 1000
   train-km = false alarms / train-km) and the distributions of localisation error, latency
-  and time to clear over every patch; ``targets_met`` compares them with :data:`TARGETS`.
+  and time to clear over every patch; ``targets_met`` compares them with :data:`TARGETS`;
+  ``by_condition`` the recall, localisation and latency of the patches of each condition
+  of :data:`railgrip.fleet.generate.CONDITIONS` (a patch is "curve" where any of it lies
+  in a curve or its transitions, "speed_change" where a train brakes or accelerates on it
+  while it is active, "straight" where neither; a patch may be both curve and
+  speed_change), and the false alarms with the train-km of each condition.
 
 The soak (:func:`soak_seeds`, :func:`summarise_soak`) is the same per-seed run on patch-free
 scenarios: every reported region is a false alarm.
@@ -43,9 +48,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from railgrip.errors import ConfigError
-from railgrip.fleet.generate import GenerateConfig, generate_scenario, train_km_by
+from railgrip.fleet.generate import (
+    CONDITIONS,
+    GenerateConfig,
+    conditions_at,
+    generate_scenario,
+    train_km_by,
+)
 from railgrip.fleet.scenario import Scenario
 from railgrip.fleet.score import score
+from railgrip.physics.track import curve_profile
 from railgrip.records import LOW_CLASSES, Alert
 
 if TYPE_CHECKING:
@@ -167,10 +179,27 @@ def _scale_at(sc: Scenario, route: str, x_m: float) -> str:
     return str(r.scale)
 
 
+def _in_curve(sc: Scenario, route: str, a: float, b: float) -> float | None:
+    """The least radius [m] of the curves (transitions included) on ``a``..``b`` of a
+    route, None where it is straight."""
+    r = sc.route(route)
+    if not r.curves:
+        return None
+    x = np.linspace(a, b, max(2, math.ceil((b - a) / 1.0) + 1))
+    kappa = float(np.abs(curve_profile(x, r.curves)[0]).max())
+    return 1.0 / kappa if kappa > 0 else None
+
+
+def _speed_change(sc: Scenario, tr, t0: float, t1: float) -> bool:
+    """Whether train ``tr`` brakes or accelerates at some time within ``t0``..``t1``."""
+    t = np.linspace(t0, t1, max(2, math.ceil((t1 - t0) / 0.1) + 1))
+    return bool(conditions_at(sc, tr, t)[1].any())
+
+
 def _passes(sc: Scenario, p: dict) -> list[dict]:
     """The trains whose body centre was on a patch while it was active, in time order:
-    train, its mean speed over the patch [m/s] and the time it entered the patch or the
-    patch appeared under it [s]."""
+    train, its mean speed over the patch [m/s], the time it entered the patch or the
+    patch appeared under it [s], and whether it braked or accelerated there."""
     out = []
     t_from = p["t_from_s"] if p["t_from_s"] is not None else 0.0
     t_to = p["t_to_s"] if p["t_to_s"] is not None else math.inf
@@ -184,13 +213,46 @@ def _passes(sc: Scenario, p: dict) -> list[dict]:
         ta, tb = sorted((tr.time_at(a), tr.time_at(b)))
         o0, o1 = max(ta, t_from), min(tb, t_to)
         if o1 > o0:
-            out.append({"train": tr.id, "speed_mps": (b - a) / (tb - ta), "t_s": o0})
+            out.append(
+                {
+                    "train": tr.id,
+                    "speed_mps": (b - a) / (tb - ta),
+                    "t_s": o0,
+                    "speed_change": _speed_change(sc, tr, o0, o1),
+                }
+            )
     return sorted(out, key=lambda d: d["t_s"])
 
 
 def _mean_speed(tr) -> float:
     """A train's mean speed over its run [m/s] (its speed, at constant speed)."""
     return abs(tr.end_m - tr.start_m) / tr.duration_s
+
+
+def patch_conditions(sc: Scenario, p: dict, passes: list[dict]) -> list[str]:
+    """The conditions of :data:`CONDITIONS` a patch is counted under (module docstring)."""
+    out = []
+    if _in_curve(sc, p["route"], p["from_m"], p["to_m"]) is not None:
+        out.append("curve")
+    if any(q["speed_change"] for q in passes):
+        out.append("speed_change")
+    return out or ["straight"]
+
+
+def _region_conditions(sc: Scenario, g: dict, trains: list[str]) -> list[str]:
+    """The conditions of a false alarm: in a curve, or where a train behind it braked or
+    accelerated over it."""
+    out = []
+    if _in_curve(sc, g["route"], g["from_m"], g["to_m"]) is not None:
+        out.append("curve")
+    for tr in sc.trains:
+        if tr.id not in trains:
+            continue
+        ta, tb = sorted((tr.time_at(g["from_m"]), tr.time_at(g["to_m"])))
+        if math.isfinite(ta) and math.isfinite(tb) and _speed_change(sc, tr, ta, tb):
+            out.append("speed_change")
+            break
+    return out or ["straight"]
 
 
 def _false_alarms(sc: Scenario, regions: list[dict], history: list[dict]) -> list[dict]:
@@ -224,6 +286,7 @@ def _false_alarms(sc: Scenario, regions: list[dict], history: list[dict]) -> lis
                 "max_confidence": max((h["confidence"] for h in shown), default=None),
                 "trains": trains,
                 "train_speeds_mps": [speeds[t] for t in trains if t in speeds],
+                "conditions": _region_conditions(sc, g, trains),
             }
         )
     return out
@@ -258,6 +321,8 @@ def run_seed(seed: int, cfg: GenerateConfig) -> dict:
         t1 = e["first_pass_s"]
         first = [q for q in p["passes"] if t1 is not None and abs(q["t_s"] - t1) < 1e-6]
         p["first_pass_speed_mps"] = first[0]["speed_mps"] if first else None
+        p["min_radius_m"] = _in_curve(sc, e["route"], e["from_m"], e["to_m"])
+        p["conditions"] = patch_conditions(sc, e, p["passes"])
         patches.append(p)
     return {
         "seed": seed,
@@ -408,17 +473,43 @@ def _pooled(ok: list[dict]) -> dict:
         else (figures[k] >= TARGETS[k] if k in at_least else figures[k] <= TARGETS[k])
         for k in TARGETS
     }
+    pooled["by_condition"] = _by_condition(ok)
     pooled["missed"] = [
         {
             "seed": r["seed"],
             **{k: p[k] for k in ("route", "from_m", "length_m", "level")},
             "speeds_mps": [q["speed_mps"] for q in p["passes"]],
+            "conditions": p.get("conditions", []),
         }
         for r in ok
         for p in r["patches"]
         if p["observable"] and not p["found"]
     ]
     return pooled
+
+
+def _by_condition(ok: list[dict]) -> dict:
+    """Per condition: the patches' recall, localisation error and latency, the false alarms
+    and the train-km (module docstring)."""
+    out = {}
+    for c in CONDITIONS:
+        patches = [p for r in ok for p in r["patches"] if c in p.get("conditions", ())]
+        observable = [p for p in patches if p["observable"]]
+        found = [p for p in observable if p["found"]]
+        alarms = sum(c in f.get("conditions", ()) for r in ok for f in r["false_alarms"])
+        km = sum(r["train_km_by"].get("condition", {}).get(c, 0.0) for r in ok)
+        out[c] = {
+            "n_patches": len(patches),
+            "n_observable": len(observable),
+            "n_found": len(found),
+            "recall": len(found) / len(observable) if observable else None,
+            "localisation_error_m": distribution(p["localisation_error_m"] for p in found),
+            "latency_s": distribution(p["latency_s"] for p in found),
+            "false_alarms": alarms,
+            "train_km": km,
+            "false_alarms_per_1000_train_km": alarms / (km / 1000.0) if km > 0 else None,
+        }
+    return out
 
 
 def summarise(results: list[dict], cfg: GenerateConfig, command: str = "") -> dict:
@@ -481,6 +572,18 @@ def format_bench(doc: dict) -> str:
         f"({p['false_alarms']} in {p['train_km']:.0f} train-km) | <= "
         f"{tg['false_alarms_per_1000_train_km']:g} | {ok('false_alarms_per_1000_train_km')} |",
         "",
+        "| by condition | recall | localisation p90 / max [m] | latency max [s] | false alarms "
+        "(train-km) |",
+        "|---|---|---|---|---|",
+        *(
+            f"| {c} | {_fmt(d['recall'], '.3f')} ({d['n_found']}/{d['n_observable']}) | "
+            f"{_fmt(d['localisation_error_m']['p90'], '.1f')} / "
+            f"{_fmt(d['localisation_error_m']['max'], '.1f')} | "
+            f"{_fmt(d['latency_s']['max'], '.1f')} | {d['false_alarms']} "
+            f"({d['train_km']:.0f}) |"
+            for c, d in p.get("by_condition", {}).items()
+        ),
+        "",
         "| per seed | n | min | p10 | median | p90 | max | mean |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -512,7 +615,7 @@ def format_bench(doc: dict) -> str:
             speeds = ", ".join(f"{v:g}" for v in m["speeds_mps"])
             lines.append(
                 f"- {m['seed']} {m['route']} {m['from_m']:.0f} m {m['length_m']:.0f} m "
-                f"{m['level']}: {speeds} m/s"
+                f"{m['level']} ({', '.join(m.get('conditions', [])) or '-'}): {speeds} m/s"
             )
     return "\n".join(lines) + "\n"
 
@@ -569,14 +672,18 @@ def summarise_soak(results: list[dict], cfg: GenerateConfig, target_km: float, c
     ok = [r for r in results if r["ok"]]
     km = sum(r["totals"]["train_km"] for r in ok)
     n = sum(r["totals"]["false_alarms"] for r in ok)
-    by: dict[str, dict[str, float]] = {"scale": {}, "speed_mps": {}}
+    by: dict[str, dict[str, float]] = {"scale": {}, "speed_mps": {}, "condition": {}}
     alarms_by_scale: dict[str, int] = {}
+    alarms_by_condition = dict.fromkeys(CONDITIONS, 0)
     for r in ok:
         for kind in by:
-            for k, v in r["train_km_by"][kind].items():
+            for k, v in r["train_km_by"].get(kind, {}).items():
                 by[kind][k] = by[kind].get(k, 0.0) + v
         for fa in r["false_alarms"]:
             alarms_by_scale[fa["scale"]] = alarms_by_scale.get(fa["scale"], 0) + 1
+            for c in fa.get("conditions", ()):
+                alarms_by_condition[c] += 1
+    km_c = by["condition"]
     return {
         "command": command,
         "generate": soak_config(cfg).to_dict(),
@@ -592,6 +699,11 @@ def summarise_soak(results: list[dict], cfg: GenerateConfig, target_km: float, c
         "target_false_alarms_per_1000_train_km": TARGETS["false_alarms_per_1000_train_km"],
         "train_km_by": {k: dict(sorted(v.items())) for k, v in by.items()},
         "false_alarms_by_scale": dict(sorted(alarms_by_scale.items())),
+        "false_alarms_by_condition": alarms_by_condition,
+        "false_alarms_per_1000_train_km_by_condition": {
+            c: n_c / (km_c[c] / 1000.0) if km_c.get(c, 0.0) > 0 else None
+            for c, n_c in alarms_by_condition.items()
+        },
         "cores": os.cpu_count(),
         "wall_s_total": sum(r["wall_s"] or 0.0 for r in results),
         "cpu_s_total": sum(r["cpu_s"] or 0.0 for r in results),
@@ -625,6 +737,11 @@ def format_soak(doc: dict) -> str:
         + ", ".join(f"{k} {v:.0f}" for k, v in doc["train_km_by"]["scale"].items()),
         "train-km by speed [m/s]: "
         + ", ".join(f"{k} {v:.0f}" for k, v in doc["train_km_by"]["speed_mps"].items()),
+        "by condition (false alarms in train-km): "
+        + ", ".join(
+            f"{c} {doc['false_alarms_by_condition'][c]} in {v:.0f}"
+            for c, v in doc["train_km_by"].get("condition", {}).items()
+        ),
     ]
     if doc["short_of_target_km"] > 0:
         lines.append(f"SHORT of the target by {doc['short_of_target_km']:.0f} train-km")
