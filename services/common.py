@@ -28,7 +28,9 @@ message is published as it is. ``None`` means no outputs.
 What the loop does
 ------------------
 1. opens a client session (waiting up to 10 s for the router);
-2. subscribes to every input key expression; the zenoh callback only puts
+2. subscribes to every input key expression; the zenoh callback asks ``admit(key)``, if
+   given, whether to take the sample (a sample it leaves is counted in ``extra`` under the
+   name it returns, not as ``received``: a shard's ``not_mine``), then only puts
    ``(key, payload, arrival time)`` on a bounded queue (``queue_size``, default 100 000
    messages, and ``queue_bytes``, default 256 MiB) and returns; a full queue counts a
    ``dropped_queue_full`` rejection;
@@ -41,6 +43,8 @@ What the loop does
    seen beyond ``max_streams``) is forgotten, with its state through ``evict``;
 4. queries on each ``queryables`` key expression are answered on the same worker thread,
    ahead of queued samples: ``handler(state, request) -> [(key, message), ...]``;
+   :meth:`Service.call_in_order` runs a function there behind the samples already queued
+   (a shard handing trains over);
 5. ``tick(state, now_ns) -> (state, outputs)``, if given, runs on the worker thread every
    ``tick_interval_s`` [s] (decay, periodic flushes, paced sources such as replay);
 6. a ``ServiceStats`` is published on ``railgrip/<fleet>/stats/<name>/<instance>`` every
@@ -121,6 +125,7 @@ QueryHandler = Callable[[Any, Any], Iterable[Output] | None]
 LOG_EVERY_S = 10.0
 _STOP = object()
 _WAKE = object()
+_CALL = object()
 _MAX_PENDING_QUERIES = 1000
 _NAME_RE = re.compile(r"[A-Za-z0-9_.-]+")
 #: the largest counter published (railgrip.records.INT_MAX, a signed 64-bit word): counters
@@ -510,6 +515,17 @@ class Engine:
             if lag is not None:
                 self._lag_ms = lag if self._lag_ms is None else max(self._lag_ms, lag)
 
+    def call(self, fn: Callable[[], Any]) -> None:
+        """Run ``fn()`` (worker thread); what it raises (but an exit request) is counted as
+        ``internal_error``."""
+        try:
+            fn()
+        except BaseException as exc:
+            if isinstance(exc, _EXIT_REQUESTS):
+                raise
+            name = getattr(fn, "__name__", "call")
+            self.reject("internal_error", f"{name}: {type(exc).__name__}: {exc}", exc_info=True)
+
     def tick(self) -> None:
         """Run the tick function once (worker thread)."""
         if self._tick is not None:
@@ -528,9 +544,15 @@ class Engine:
             self._evict(oldest[0])
 
     def _evict(self, key: str) -> None:
-        """Forget a stream: its sequence history and, through ``evict``, its state."""
-        self.seq.forget(key)
+        """Forget an idle or surplus stream, counted as ``evicted`` (:meth:`forget`)."""
         self.count("evicted")
+        self.forget(key)
+
+    def forget(self, key: str) -> None:
+        """Forget a stream: its sequence history and, through ``evict``, its state (worker
+        thread; a stream handed to another worker, :mod:`railgrip.services.shard`)."""
+        if self.seq is not None:
+            self.seq.forget(key)
         if self._evict_state is not None:
             try:
                 self._evict_state(self.state, key)
@@ -716,6 +738,11 @@ class Service:
     queue_size, queue_bytes
         Bounds of the input queue between zenoh's callback and the worker [messages] and
         [bytes of keys and payloads] (default :data:`QUEUE_BYTES`).
+    admit
+        ``admit(key) -> None | str``, called on zenoh's thread for every sample before it is
+        queued (keep it to a dictionary look-up): None takes the sample, a string leaves it,
+        counted in ``extra`` under that name and not as ``received``
+        (:mod:`railgrip.services.shard`'s ``not_mine``).
     """
 
     def __init__(
@@ -739,6 +766,7 @@ class Service:
         evict: Callable[[Any, str], None] | None = None,
         max_streams: int = MAX_STREAMS,
         idle_s: float = IDLE_S,
+        admit: Callable[[str], str | None] | None = None,
     ):
         if not isinstance(name, str) or _NAME_RE.fullmatch(name) is None:
             raise ConfigError(
@@ -775,6 +803,7 @@ class Service:
         self._step = step or (lambda s, _m: (s, None))
         self._tick, self._track_seq, self._state0 = tick, track_seq, state
         self._evict, self._max_streams, self._idle_s = evict, max_streams, idle_s
+        self._admit = admit
         self.log = logging.getLogger(f"railgrip.service.{name}")
         self.engine: Engine | None = None
         self._bus: Any = None
@@ -941,6 +970,11 @@ class Service:
         if not self._intake:
             self.engine.count("dropped_on_stop")
             return
+        if self._admit is not None:
+            left = self._admit(key)
+            if left is not None:
+                self.engine.count(left)
+                return
         self.engine.arrive()
         n = len(payload) + len(key)
         with self._bytes_lock:
@@ -960,6 +994,18 @@ class Service:
             self.engine.reject(
                 "dropped_queue_full", f"{key:.200}: input queue full ({self.queue_size})"
             )
+
+    def call_in_order(self, fn: Callable[[], Any]) -> bool:
+        """Run ``fn()`` on the worker thread after the samples queued before it (blocking while
+        the queue is full); False, and ``fn`` never runs, once the service is stopping. What
+        it raises is counted as ``internal_error``."""
+        while self._intake:
+            try:
+                self._q.put((_CALL, fn), timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
 
     def _on_query(self, handler: QueryHandler, request: Any, responder: Any) -> None:
         if not self._intake or len(self._queries) >= _MAX_PENDING_QUERIES:
@@ -1012,7 +1058,9 @@ class Service:
             if item is _STOP:
                 self._serve_queries()
                 return
-            if item is not None and item is not _WAKE:
+            if type(item) is tuple and item[0] is _CALL:
+                engine.call(item[1])
+            elif item is not None and item is not _WAKE:
                 with self._bytes_lock:
                     self._queued_bytes -= len(item[1]) + len(item[0])
                 engine.process(*item)

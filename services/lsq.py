@@ -5,6 +5,7 @@
     railgrip lsq                                   # every train; d(x) from the track store
     railgrip lsq --trains T1,T2 --state lsq.json   # a shard, keeping its sync across restarts
     railgrip lsq --shard 0/2                       # worker 0 of 2: the trains a hash gives it
+    railgrip lsq --shard 0/2 --state-dir sync/     # ... taking over a dead worker's trains
     railgrip lsq --tracks out/demo/tracks.npz      # d(x) from a track file, no store needed
     railgrip lsq --no-track                        # AR(2) features only (no d(x) at all)
 
@@ -48,6 +49,18 @@ has filled again) already has the track features. Without it the coarse acquisit
 another ``sync_window_m`` (150 m) of running first. A state file that does not read is
 logged and ignored (synchronisation is re-acquired).
 
+Workers of a sharded lsq (``--shard I/N --state-dir DIR``) share one folder: worker ``I``
+writes its trains' synchronisation to ``DIR/<I>.json`` the same way (each entry stamped with
+the time it was taken from a live estimator), and writes it at once when it releases trains
+to a worker that joined. When trains move to a worker (their owner died or released them,
+:mod:`railgrip.services.shard`), it reads every file of the folder and restores each of its
+trains from the freshest entry, so the trains of a worker killed mid-run continue
+synchronised on the survivor (at most ``--state-interval`` old), and those of a worker that
+comes back return to it with what the survivor learnt meanwhile. Files on a shared folder
+suit workers on one machine (or a shared mount); the file outlives a killed process, which
+a query to it would not. What a train's windows held is not carried: the new owner's first
+answer comes once its 5 s window has filled.
+
 Below the minimum speed (``EstimatorConfig.min_speed_mps``, 5 m/s: a train standing at a
 station, starting or stopping) a train's answers say "not estimating"
 (``AdhesionEstimate.estimating`` False, class "unknown"), and its windows fill afresh once it
@@ -72,10 +85,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from railgrip.services.common import IDLE_S
 from railgrip.services.statefile import write_json_atomic
 
 from railgrip.errors import ConfigError, MessageError, ParameterError
@@ -169,6 +184,12 @@ def save_sync(state: LsqState, path: Path) -> int:
 
 def load_sync(path: Path) -> dict[tuple[str, str], dict]:
     """Read a state file -> ``{(fleet, train): sync state}``; ConfigError if it is not one."""
+    return {k: sync for k, (_, sync) in load_sync_stamped(path).items()}
+
+
+def load_sync_stamped(path: Path) -> dict[tuple[str, str], tuple[int, dict]]:
+    """Read a state file -> ``{(fleet, train): (t_ns, sync state)}`` (``t_ns`` 0 for an entry
+    without a stamp); ConfigError if it is not one."""
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
@@ -180,10 +201,95 @@ def load_sync(path: Path) -> dict[tuple[str, str], dict]:
     try:
         for row in doc["trains"]:
             probe.restore_sync(row["sync"])
-            out[(str(row["fleet"]), str(row["train"]))] = row["sync"]
-    except (KeyError, TypeError, ParameterError) as exc:
+            t_ns = row.get("t_ns", 0)
+            if type(t_ns) is not int:
+                raise TypeError(f"t_ns {t_ns!r} is not an integer")
+            out[(str(row["fleet"]), str(row["train"]))] = (t_ns, row["sync"])
+    except (KeyError, TypeError, AttributeError, ParameterError) as exc:
         raise ConfigError(f"lsq state file {path} is damaged: {exc}") from None
     return out
+
+
+class SyncDir:
+    """The synchronisation files of a sharded lsq's workers, ``<folder>/<index>.json`` (module
+    docstring): this worker's writes, and the hand-over when its trains change."""
+
+    def __init__(self, folder: Path, index: int, fleet: str):
+        self.folder, self.index, self.fleet = Path(folder), index, fleet
+        self.path = self.folder / f"{index}.json"
+        #: released trains: (stamp [ns], sync) kept in the file for whoever takes them, for
+        #: IDLE_S after their release (``_released_at``, wall clock [ns])
+        self.released: dict[tuple[str, str], tuple[int, dict]] = {}
+        self._released_at: dict[tuple[str, str], int] = {}
+        #: stamps of restored entries whose train has not come yet
+        self.stamps: dict[tuple[str, str], int] = {}
+
+    def save(self, state: LsqState, now_ns: int | None = None) -> int:
+        """Write this worker's file; the number of trains written."""
+        now = time.time_ns() if now_ns is None else now_ns
+        stage = state.stage
+        rows = {}
+        for key, sync in stage.sync_states().items():
+            waiting = key in stage.restore and key not in stage.trains
+            rows[key] = (self.stamps.get(key, now) if waiting else now, sync)
+        limit = now - int(IDLE_S * 1e9)
+        for key in [k for k, at in self._released_at.items() if at < limit]:
+            self.released.pop(key, None)
+            self._released_at.pop(key)
+        for key, entry in self.released.items():
+            rows.setdefault(key, entry)
+        doc = {
+            "format": STATE_FORMAT,
+            "trains": [
+                {"fleet": f, "train": t, "t_ns": ts, "sync": s}
+                for (f, t), (ts, s) in sorted(rows.items())
+            ],
+        }
+        write_json_atomic(self.path, doc)
+        return len(rows)
+
+    def freshest(self, log=None) -> dict[tuple[str, str], tuple[int, dict]]:
+        """The newest entry of each train over every file of the folder (a file that does not
+        read is logged and skipped)."""
+        best: dict[tuple[str, str], tuple[int, dict]] = dict(self.released)
+        for path in sorted(self.folder.glob("*.json")):
+            try:
+                entries = load_sync_stamped(path)
+            except ConfigError as exc:
+                if log is not None:
+                    log.warning("%s; its trains re-acquire their synchronisation", exc)
+                continue
+            for key, entry in entries.items():
+                if key not in best or entry[0] > best[key][0]:
+                    best[key] = entry
+        return best
+
+    def handover(self, state: LsqState, mine: Callable[[str], bool], log=None) -> LsqState:
+        """Release the trains this worker no longer owns (kept in its file, written now) and
+        restore those it owns from the freshest entry of the folder."""
+        stage = state.stage
+        now = time.time_ns()
+        states = stage.sync_states()
+        gone = [k for k in {*stage.trains, *stage.restore} if not mine(k[1])]
+        for key in gone:
+            if key in states:
+                waiting = key in stage.restore and key not in stage.trains
+                self.released[key] = (self.stamps.get(key, now) if waiting else now, states[key])
+                self._released_at[key] = now
+            stage.forget(*key)
+            self.stamps.pop(key, None)
+        for key, (stamp, sync) in self.freshest(log).items():
+            if key[0] != self.fleet or not mine(key[1]) or key in stage.trains:
+                continue
+            if key in stage.restore and self.stamps.get(key, 0) >= stamp:
+                continue
+            stage.restore[key] = sync
+            self.stamps[key] = stamp
+            self.released.pop(key, None)
+            self._released_at.pop(key, None)
+        if gone:
+            self.save(state, now)
+        return state
 
 
 # --------------------------------------------------------------------------------------
@@ -221,19 +327,28 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="classifier calibration from `railgrip calibrate` (default: the shipped one)",
     )
-    parser.add_argument(
+    sg = parser.add_mutually_exclusive_group()
+    sg.add_argument(
         "--state",
         metavar="FILE",
         type=Path,
         default=None,
         help="keep each train's synchronisation in this JSON file across restarts",
     )
+    sg.add_argument(
+        "--state-dir",
+        metavar="DIR",
+        type=Path,
+        default=None,
+        help="with --shard: the folder the workers share for their trains' synchronisation "
+        "(DIR/<I>.json), read by the worker that takes a train over",
+    )
     parser.add_argument(
         "--state-interval",
         metavar="S",
         type=number_arg("a number of seconds"),
         default=2.0,
-        help="seconds between two writes of the --state file",
+        help="seconds between two writes of the --state file (or --state-dir's)",
     )
     add_bus_arguments(parser)
 
@@ -269,6 +384,13 @@ def build(args: argparse.Namespace):
     state_path: Path | None = args.state
     if state_path is not None and not state_path.parent.is_dir():
         raise ConfigError(f"--state {state_path}: directory {state_path.parent} does not exist")
+    sync_dir: SyncDir | None = None
+    if args.state_dir is not None:
+        if args.shard is None:
+            raise ConfigError("--state-dir is the folder the workers of --shard I/N share")
+        if not args.state_dir.is_dir():
+            raise ConfigError(f"--state-dir {args.state_dir}: no such directory")
+        sync_dir = SyncDir(args.state_dir, args.shard.index, opts.fleet)
     svc: Service
 
     def on_start(st: LsqState, ctx) -> LsqState:
@@ -304,12 +426,20 @@ def build(args: argparse.Namespace):
     def tick(st: LsqState, _now_ns: int):
         if state_path is not None:
             save_sync(st, state_path)
+        if sync_dir is not None:
+            sync_dir.save(st)
         return st, None
 
     def on_stop(st: LsqState, ctx) -> None:
         if state_path is not None:
             n = save_sync(st, state_path)
             ctx.log.info("wrote the synchronisation of %d train(s) to %s", n, state_path)
+        if sync_dir is not None:
+            n = sync_dir.save(st)
+            ctx.log.info("wrote the synchronisation of %d train(s) to %s", n, sync_dir.path)
+
+    def handover(st: LsqState, mine: Callable[[str], bool]) -> LsqState:
+        return sync_dir.handover(st, mine, svc.log) if sync_dir is not None else st
 
     svc = shard.service(
         args.shard,
@@ -321,9 +451,10 @@ def build(args: argparse.Namespace):
         decoder=decode_estimate,
         evict=evict,
         max_streams=MAX_TRAINS,
-        tick=tick if state_path is not None else None,
+        tick=tick if state_path is not None or sync_dir is not None else None,
         tick_interval_s=args.state_interval,
         on_start=on_start,
         on_stop=on_stop,
+        **({"handover": handover} if args.shard is not None else {}),
     )
     return svc

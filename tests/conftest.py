@@ -226,6 +226,16 @@ class _Handle:
             self._registry.remove(self._entry)
 
 
+class _TokenHandle:
+    def __init__(self, bus, key: str):
+        self._bus, self._key = bus, key
+
+    def undeclare(self) -> None:
+        if self._key in self._bus.tokens:
+            self._bus.tokens.remove(self._key)
+            self._bus._tell(self._key, False)
+
+
 class FakeResponder:
     def __init__(self):
         self.replies: list[tuple[str, bytes]] = []
@@ -257,6 +267,7 @@ class FakeBus:
         self.subs: list[tuple[str, Callable]] = []
         self.qables: list[tuple[str, Callable]] = []
         self.tokens: list[str] = []
+        self.watchers: list[tuple[str, Callable]] = []
         self._lock = threading.Lock()
 
     def put(self, key: str, payload: bytes, *, block: bool = True) -> None:
@@ -274,9 +285,24 @@ class FakeBus:
         self.qables.append(entry)
         return _Handle(self.qables, entry)
 
-    def token(self, key: str) -> _Handle:
+    def token(self, key: str) -> _TokenHandle:
         self.tokens.append(key)
-        return _Handle(self.tokens, key)
+        self._tell(key, True)
+        return _TokenHandle(self, key)
+
+    def watch_tokens(self, key_expr: str, on_change: Callable) -> _Handle:
+        """``on_change(key, alive)`` for the tokens alive now, then for every change."""
+        entry = (key_expr, on_change)
+        self.watchers.append(entry)
+        for t in list(self.tokens):
+            if key_matches(key_expr, t):
+                on_change(t, True)
+        return _Handle(self.watchers, entry)
+
+    def _tell(self, key: str, alive: bool) -> None:
+        for pattern, cb in list(self.watchers):
+            if key_matches(pattern, key):
+                cb(key, alive)
 
     def deliver(self, key: str, payload: bytes) -> int:
         """Hand a sample to every matching subscriber; how many got it."""

@@ -10,6 +10,7 @@
     railgrip/<fleet>/network/<route>/<segment>    NetworkSegment    (put on change + queryable)
     railgrip/<fleet>/alert/<route>                Alert             (put)
     railgrip/<fleet>/service/<name>/<instance>    (liveliness token, no payload)
+    railgrip/<fleet>/shard/<name>/...             (liveliness tokens of a sharded service)
     railgrip/<fleet>/stats/<name>/<instance>      ServiceStats      (put)
 
 Each ``<...>`` is one key chunk: a key-safe id, 1 to 128 characters of
@@ -39,6 +40,7 @@ __all__ = [
     "network_key",
     "parse_train_key",
     "sensors_key",
+    "shard_key",
     "stats_key",
     "track_key",
     "truth_key",
@@ -126,6 +128,13 @@ def liveliness_key(fleet: str, name: str, instance: str) -> str:
         f"{PREFIX}/{_chunk(fleet, 'fleet')}/service/"
         f"{_chunk(name, 'service name')}/{_chunk(instance, 'instance')}"
     )
+
+
+def shard_key(fleet: str, name: str) -> str:
+    """``railgrip/<fleet>/shard/<name>``: the prefix of a sharded service's liveliness tokens
+    (``member/<index>/<incarnation>``, ``ack/<incarnation>/<incarnation>``;
+    :mod:`railgrip.services.shard`)."""
+    return f"{PREFIX}/{_chunk(fleet, 'fleet')}/shard/{_chunk(name, 'service name')}"
 
 
 def stats_key(fleet: str, name: str, instance: str) -> str:

@@ -23,7 +23,7 @@ from railgrip.services import lsq
 from railgrip.services.common import Engine
 from railgrip.services.trackstore import StoreState, local_query
 
-from railgrip.errors import ParameterError
+from railgrip.errors import ConfigError, ParameterError
 from railgrip.estimation import chain
 from railgrip.estimation.adhesion import AdhesionEstimator
 from railgrip.estimation.kbf import estimate
@@ -464,3 +464,52 @@ def test_a_damaged_state_file_is_ignored_with_a_warning(sim, tmp_path, fake_bus,
 # --------------------------------------------------------------------------------------
 # Cost
 # --------------------------------------------------------------------------------------
+
+
+# --------------------------------------------------------------------------------------
+# The shared state folder of sharded workers (--state-dir)
+# --------------------------------------------------------------------------------------
+
+
+def sync_of(offset_m: float) -> dict:
+    return {
+        "route": "R",
+        "direction": 1,
+        "fine": {"a": offset_m, "b": 0.0, "x_ref": 0.0, "hist": []},
+    }
+
+
+def test_the_state_folder_hands_each_train_over_with_its_freshest_sync(tmp_path):
+    # worker 0 held A and B; worker 1 held B later (a fresher entry) and died holding it
+    mine0 = {"A", "B"}
+    w0 = lsq.SyncDir(tmp_path, 0, FLEET)
+    st0 = lsq.new_state()
+    st0.stage.restore.update({(FLEET, "A"): sync_of(1.0), (FLEET, "B"): sync_of(2.0)})
+    w0.stamps.update({(FLEET, "A"): 10, (FLEET, "B"): 10})
+    w0.save(st0)
+    lsq.write_json_atomic(
+        tmp_path / "1.json",
+        {
+            "format": lsq.STATE_FORMAT,
+            "trains": [{"fleet": FLEET, "train": "B", "t_ns": 20, "sync": sync_of(3.0)}],
+        },
+    )
+    # worker 2 takes B and C (C has no state anywhere); worker 0 keeps A
+    w2 = lsq.SyncDir(tmp_path, 2, FLEET)
+    st2 = w2.handover(lsq.new_state(), lambda t: t in {"B", "C"})
+    assert st2.stage.restore == {(FLEET, "B"): sync_of(3.0)}  # the newer of 0's and 1's
+    # worker 0 releases B: it leaves its stage, stays in its file (written at once)
+    st0 = w0.handover(st0, lambda t: t in mine0 - {"B"})
+    assert set(st0.stage.restore) == {(FLEET, "A")}
+    assert lsq.load_sync_stamped(w0.path)[(FLEET, "B")] == (10, sync_of(2.0))
+    assert lsq.load_sync(w0.path) == {(FLEET, "A"): sync_of(1.0), (FLEET, "B"): sync_of(2.0)}
+    # a damaged file in the folder is skipped, the others still read
+    (tmp_path / "9.json").write_text("{")
+    assert w2.freshest()[(FLEET, "A")] == (10, sync_of(1.0))
+
+
+def test_state_dir_needs_a_shard_and_an_existing_folder(tmp_path):
+    with pytest.raises(ConfigError, match="--shard"):
+        lsq.build(args_for("--no-track", "--state-dir", str(tmp_path)))
+    with pytest.raises(ConfigError, match="no such directory"):
+        lsq.build(args_for("--no-track", "--shard", "0/2", "--state-dir", str(tmp_path / "x")))
