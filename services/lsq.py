@@ -341,7 +341,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="with --shard: the folder the workers share for their trains' synchronisation "
-        "(DIR/<I>.json), read by the worker that takes a train over",
+        "(DIR/<I>.json, made if missing), read by the worker that takes a train over",
     )
     parser.add_argument(
         "--state-interval",
@@ -388,8 +388,11 @@ def build(args: argparse.Namespace):
     if args.state_dir is not None:
         if args.shard is None:
             raise ConfigError("--state-dir is the folder the workers of --shard I/N share")
-        if not args.state_dir.is_dir():
-            raise ConfigError(f"--state-dir {args.state_dir}: no such directory")
+        if not args.state_dir.parent.is_dir():
+            raise ConfigError(
+                f"--state-dir {args.state_dir}: directory {args.state_dir.parent} does not exist"
+            )
+        args.state_dir.mkdir(exist_ok=True)
         sync_dir = SyncDir(args.state_dir, args.shard.index, opts.fleet)
     svc: Service
 

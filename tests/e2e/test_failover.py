@@ -21,6 +21,7 @@ asserted).
 from __future__ import annotations
 
 import json
+import re
 import signal
 import threading
 import time
@@ -107,6 +108,14 @@ def test_a_killed_workers_train_moves_to_the_survivor_with_its_state_and_back(
             return [e for u, e in got if u > t]
 
     sub = bus.subscribe(K.adhesion_key(FLEET, TRAIN), on_estimate)
+    gone: list[float] = []  # when worker 1's member token went, as this session saw it
+    member1 = f"{K.shard_key(FLEET, 'lsq')}/member/1/"
+    watcher = bus.watch_tokens(
+        f"{K.shard_key(FLEET, 'lsq')}/**",
+        lambda key, alive: (
+            gone.append(time.monotonic()) if key.startswith(member1) and not alive else None
+        ),
+    )
     procs = {
         "kbf": spawn.railgrip("kbf", zenoh_router, *common, "--instance", "kbf", tag="kbf"),
         "lsq-0": lsq(0, "lsq0"),
@@ -149,6 +158,7 @@ def test_a_killed_workers_train_moves_to_the_survivor_with_its_state_and_back(
 
     s0 = wait_until(taken, 10, "the survivor's take-over", watch=watch)
     t_taken = time.monotonic()
+    wait_until(lambda: gone, 10, "worker 1's member token gone")
     # the survivor's estimator: a new run of seq from 0 (worker 1's last estimates may still
     # arrive after the kill)
     first = wait_until(
@@ -205,9 +215,13 @@ def test_a_killed_workers_train_moves_to_the_survivor_with_its_state_and_back(
     for name in ("lsq-0", "lsq-1"):
         s = stats(bus, "lsq", name)
         assert set(s.rejected) <= {"shard_moved"}, s.rejected
+    took = re.findall(r"took 1 train\(s\), released 0, (\d+) ms after", procs["lsq-0"].stderr)
     print(
-        f"\nlsq failover: kill -> survivor's take-over {t_taken - t_kill:.2f} s (stats poll), "
+        f"\nlsq failover: survivor's hand-over {took} ms after the token went; "
+        f"kill -> member token gone {gone[0] - t_kill:.3f} s, -> survivor's "
+        f"take-over seen {t_taken - t_kill:.2f} s (stats poll), "
         f"-> its first estimate {t_first - t_kill:.2f} s (the 5 s window refills at {RATE:g}x); "
         f"restart -> token {t_back - t_restart:.1f} s"
     )
     sub.undeclare()
+    watcher.undeclare()

@@ -508,8 +508,10 @@ def test_the_state_folder_hands_each_train_over_with_its_freshest_sync(tmp_path)
     assert w2.freshest()[(FLEET, "A")] == (10, sync_of(1.0))
 
 
-def test_state_dir_needs_a_shard_and_an_existing_folder(tmp_path):
+def test_state_dir_needs_a_shard_and_is_made_in_an_existing_folder(tmp_path):
     with pytest.raises(ConfigError, match="--shard"):
         lsq.build(args_for("--no-track", "--state-dir", str(tmp_path)))
-    with pytest.raises(ConfigError, match="no such directory"):
-        lsq.build(args_for("--no-track", "--shard", "0/2", "--state-dir", str(tmp_path / "x")))
+    with pytest.raises(ConfigError, match="does not exist"):
+        lsq.build(args_for("--no-track", "--shard", "0/2", "--state-dir", str(tmp_path / "x/y")))
+    lsq.build(args_for("--no-track", "--shard", "0/2", "--state-dir", str(tmp_path / "x")))
+    assert (tmp_path / "x").is_dir()
