@@ -38,8 +38,9 @@ What it does
    sessions;
 2. each service worker as a child process ``railgrip <name> --connect <listen> --fleet
    <fleet> --instance <name>[-<i>] [--trains <shard> | --shard <i>/<N>] <args>``: several
-   ``workers`` without ``shards`` share the trains by a stable hash of the train id
-   (``--shard i/N``, :mod:`railgrip.services.shard`), no id written anywhere; with
+   ``workers`` without ``shards`` share the trains by a stable hash of the train id over
+   the workers alive (``--shard i/N``, :mod:`railgrip.services.shard`: a dead worker's
+   trains move to the others until it is back), no id written anywhere; with
    ``shards``, worker ``i`` serves the ids of ``shards[i]`` (:func:`plan` lists these
    command lines exactly; ``--dry-run`` prints them and starts nothing); each is parsed
    with its service's own options first, when the file is loaded, so that a typo in
