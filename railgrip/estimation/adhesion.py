@@ -111,6 +111,15 @@ class CurvingBias:
         self.y0_b = float((y2 - y1) / k / (40.0**2 - 1.0))  # [m / (m/s^2)]
         self.y0_a = float(y1 / k - self.y0_b)  # [m^2]
         self.y0_c = float(y3 / 0.1)  # [m/m]
+        # its steady yaw angle the same way: psi0 = a k + b V^2 k + c h [rad]
+        p1 = linear_curving_steady_state(setup, 1.0, k, 0.0)[ipsi]
+        p2 = linear_curving_steady_state(setup, 40.0, k, 0.0)[ipsi]
+        p3 = linear_curving_steady_state(setup, 1.0, 0.0, 0.1)[ipsi]
+        self.psi0_b = float((p2 - p1) / k / (40.0**2 - 1.0))  # [rad m / (m/s)^2]
+        self.psi0_a = float(p1 / k - self.psi0_b)  # [rad m]
+        self.psi0_c = float(p3 / 0.1)  # [rad/m]
+        self.l = float(l)
+        self.lam_r0 = float(setup.contact.conicity / setup.contact.r0)  # [1/m]
 
     def __call__(self, kappa, cant, V) -> tuple[np.ndarray, np.ndarray]:
         """(F_b [N], M_b [N m]) at curvature ``kappa`` [1/m], cant ``cant`` [m] (both in
@@ -124,6 +133,17 @@ class CurvingBias:
         steady state, :func:`railgrip.physics.vehicle.linear_curving_steady_state`)."""
         kappa, cant, V = (np.asarray(a, dtype=float) for a in (kappa, cant, V))
         return self.y0_a * kappa + self.y0_b * V * V * kappa + self.y0_c * cant
+
+    def creepage(self, kappa, cant, V) -> np.ndarray:
+        r"""[-] the front wheelset's steady creepage in the curve, :math:`|(s_x, s_y)|` with
+        :math:`s_x = -\lambda y_0 / r_0 - l\kappa` and :math:`s_y = -\psi_0` (docs/MODEL.md
+        "Creepages", C1; :math:`y_0, \psi_0` the linear model's steady state, as
+        :meth:`offset`): what the curve asks of the contact whatever the adhesion, the
+        classifier's ``curve_creepage`` condition (railgrip.estimation.classify)."""
+        kappa, cant, V = (np.asarray(a, dtype=float) for a in (kappa, cant, V))
+        y0 = self.offset(kappa, cant, V)
+        psi0 = self.psi0_a * kappa + self.psi0_b * V * V * kappa + self.psi0_c * cant
+        return np.hypot(-self.lam_r0 * y0 - self.l * kappa, psi0)
 
 
 #: column of each quantity in the 18 KBF states (eq. 29)
@@ -299,8 +319,11 @@ class AdhesionEstimator:
     """
 
     # columns of the window buffer (F and M: the creep forces, the curve's steady
-    # non-creep part taken off; K the front wheelset's curvature along its path)
-    _X, _Y, _YD, _PSI, _PSID, _F, _M, _V, _T, _K = range(10)
+    # non-creep part taken off; K the front wheelset's curvature along its path; Y0 its
+    # steady offset in the curve, S its steady creepage there, B the deceleration braked
+    # with: the classifier's conditions)
+    _X, _Y, _YD, _PSI, _PSID, _F, _M, _V, _T, _K, _Y0, _S, _B = range(13)
+    _NCOL = 13
 
     def __init__(
         self,
@@ -325,6 +348,11 @@ class AdhesionEstimator:
         #: answers given so far: the ``seq`` of the next one
         self.answers = 0
         self._saved_sync: dict | None = None
+        #: the conditions (railgrip.estimation.classify.CONDITIONS) of the newest answer's
+        #: window sample by sample, as given to the classifier (None: straight, constant speed)
+        self.last_conditions: dict[str, np.ndarray] | None = None
+        #: [m/s] the newest answer's window speeds sample by sample, as classified
+        self.last_speeds: np.ndarray | None = None
 
     def _start(self, frame: CreepEstimate) -> None:
         c = self.config
@@ -341,6 +369,7 @@ class AdhesionEstimator:
         self._since_refine = 0
         #: True from a sample below the minimum speed until the windows answer again
         self._held = False
+        self._v_prev: tuple[float, float] | None = None  # (time [s], speed [m/s]) last sample
         self._fine = _FineTracker(c) if (self.track is not None and c.sync) else None
         saved, self._saved_sync = self._saved_sync, None
         if (
@@ -384,7 +413,7 @@ class AdhesionEstimator:
             min_speed=self.config.min_speed_mps,
         )
         self._y2 = MovingAverage(w)
-        self._ring = _Ring(w, 10)
+        self._ring = _Ring(w, self._NCOL)
         self._fit_gain: float | None = None
         self._mu = None
 
@@ -568,10 +597,14 @@ class AdhesionEstimator:
         m = n - k0
         y = x[:, I_Y]
         F, M, kappa = x[:, I_F], x[:, I_M], None
+        y0 = s0 = 0.0
         if self.geometry is not None:  # at the synchronised position where there is one
             x_g = self._aligned(x_tag)
             kappa, F, M = self._curving(frame.route, x_tag if x_g is None else x_g, v, F, M)
-        rows = np.empty((m, 10))  # the _X ... _K columns
+            if kappa is not None:
+                y0 = self._bias.offset(kappa, self._cant, v)
+                s0 = self._bias.creepage(kappa, self._cant, v)
+        rows = np.empty((m, self._NCOL))  # the _X ... _B columns
         rows[:, self._X] = x_tag
         rows[:, self._Y : self._PSID + 1] = x[:, I_Y : I_PSID + 1]  # y, y', psi, psi'
         rows[:, self._F] = F
@@ -579,6 +612,9 @@ class AdhesionEstimator:
         rows[:, self._V] = v
         rows[:, self._T] = t
         rows[:, self._K] = 0.0 if kappa is None else kappa
+        rows[:, self._Y0] = y0
+        rows[:, self._S] = s0
+        rows[:, self._B] = self._braking(t, v)
         self._ring.push(rows)
         ar = self._ar2.push(M, gap=gap)
         self._y2.push_many(y * y)
@@ -613,7 +649,7 @@ class AdhesionEstimator:
                     # steady part in a curve, -Kgy y0 (the wheelset mm off the centreline),
                     # eq. 38 has no regressor for: taken off
                     psid = psid + v * kappa
-                    F = F + self._Kgy * self._bias.offset(kappa, self._cant, v)
+                    F = F + self._Kgy * y0
                 grey = self._grey.push(F, M, y, x[:, I_YD], x[:, I_PSI], psid, d, v)
         if ar is None and grey is None:
             if self._held:
@@ -633,13 +669,36 @@ class AdhesionEstimator:
         offset = None
         if self._fine is not None and x_ff is not None:
             offset = float(x_tag[-1] - x_ff[-1])
-        features = _features(
-            ar, grey, offset, math.sqrt(self._y2.value), self._fit_gain, self._mu if grey else None
-        )
-        # the calibration by speed follows the window's measured speed sample by sample
+        excitation = math.sqrt(self._y2.value)
+        conditions = None
+        if self._ring.column_range(self._K, self._ring.count) != (0.0, 0.0):
+            # in a curve the wheelset's steady offset is no excitation: the spread of y
+            # about it (the linear model's) over the window
+            r = self._ring.column_newest(self._Y, self._ring.count)
+            r = r - self._ring.column_newest(self._Y0, self._ring.count)
+            excitation = float(np.std(r))
+        # the calibration follows the window's measured speed and conditions sample by sample
         speeds = self._ring.column_newest(self._V, last)
+        s_lo, s_hi = self._ring.column_range(self._S, last)
+        b_lo, b_hi = self._ring.column_range(self._B, last)
+        if s_hi > 0.0 or b_hi > 0.0:
+            conditions = {
+                "curve_creepage": self._ring.column_newest(self._S, last),
+                "braking_mps2": self._ring.column_newest(self._B, last),
+            }
+        features = _features(
+            ar, grey, offset, excitation, self._fit_gain, self._mu if grey else None
+        )
+        if conditions is not None:
+            features["curve_creepage"] = float(np.mean(conditions["curve_creepage"]))
+            features["braking_mps2"] = float(np.mean(conditions["braking_mps2"]))
+        self.last_conditions = conditions
+        self.last_speeds = speeds
         if self.classifier is not None:
-            cls, mu, conf = self.classifier.classify(features, speeds)
+            if conditions is None:
+                cls, mu, conf = self.classifier.classify(features, speeds)
+            else:
+                cls, mu, conf = self.classifier.classify(features, speeds, **conditions)
         else:
             cls, mu, conf = UNKNOWN, None, 0.0
         answer = AdhesionEstimate(
@@ -661,6 +720,20 @@ class AdhesionEstimator:
         )
         self.answers += 1
         return answer
+
+    def _braking(self, t: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """[m/s^2] the deceleration of each sample, from the measured speed: the speed's
+        fall from the previous sample over the time between them, 0 where it rises or holds
+        (the Mk.3 coach is a trailer: only braking loads its wheels)."""
+        tp = np.empty(t.shape[0] + 1)
+        vp = np.empty(t.shape[0] + 1)
+        tp[1:], vp[1:] = t, v
+        if self._v_prev is None:
+            tp[0], vp[0] = t[0] - 1.0 / self._rate, v[0]
+        else:
+            tp[0], vp[0] = self._v_prev
+        self._v_prev = (float(t[-1]), float(v[-1]))
+        return np.maximum(0.0, -np.diff(vp) / np.diff(tp))
 
     def _curving(self, route, x_ff, v, F, M):
         """(path curvature [1/m] or None, creep F [N], creep M [N m]) of the front wheelset

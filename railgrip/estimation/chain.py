@@ -97,15 +97,29 @@ def make_estimator(
 def load_classifier(feature_set: str = "with_track", path=None) -> AdhesionClassifier:
     """The classifier of calibration file ``path`` (default: the shipped
     ``railgrip/data/calibration_mk3.json``): a
-    :class:`railgrip.estimation.classify.Classifier` of feature set ``feature_set``."""
+    :class:`railgrip.estimation.classify.Classifier` of feature set ``feature_set``; the
+    with-track one falls back on the without-track set's evidence of a slide where a
+    braking window has no with-track features (``Classifier.slide``; docs/NOTES.md
+    "Normal service"), if the calibration has braking cells."""
+    import json
+    from pathlib import Path
+
+    from railgrip.errors import ConfigError
     from railgrip.estimation.classify import DEFAULT_PATH, Classifier
 
-    return Classifier.load(
-        DEFAULT_PATH if path is None else path,
-        feature_set=feature_set,
-        min_confidence=MIN_CONFIDENCE,
-        reject_good_d2=REJECT_GOOD_D2,
-    )
+    path = DEFAULT_PATH if path is None else path
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(
+            f"cannot read calibration {path}: {exc}; regenerate it with `railgrip calibrate`"
+        ) from None
+    kw = {"min_confidence": MIN_CONFIDENCE, "reject_good_d2": REJECT_GOOD_D2}
+    fallback = None
+    braking = (doc.get("conditions") or {}).get("braking_mps2", [0.0])
+    if feature_set == "with_track" and len(braking) > 1 and "without_track" in doc["sets"]:
+        fallback = Classifier(doc, feature_set="without_track", **kw)
+    return Classifier(doc, feature_set=feature_set, slide_fallback=fallback, **kw)
 
 
 def initial_state(f: SteadyStateKBF, y_first: np.ndarray) -> np.ndarray:

@@ -30,6 +30,7 @@ from railgrip.estimation.classify import (
     fit_calibration,
 )
 from railgrip.estimation.kbf import estimate
+from railgrip.physics.params import DEFAULT_SETUP
 from railgrip.physics.sensors import Odometry
 from railgrip.physics.track import track_geometry
 from railgrip.records import (
@@ -77,6 +78,9 @@ class ProcessedRun:
     offset_m: float  # odometry offset applied to the tags [m]
     results: list[AdhesionEstimate]
     x_est: np.ndarray  # (T, 18) KBF estimates
+    #: per answer, its window's speed and conditions sample by sample (``keep_conditions``:
+    #: ``speed_mps`` and AdhesionEstimator.last_conditions, absent straight at constant speed)
+    conditions: list | None = None
 
 
 def process(
@@ -88,6 +92,7 @@ def process(
     track: bool = True,
     frame: int = 10,
     duration_s: float = DURATION_S,
+    keep_conditions: bool = False,
 ) -> list[ProcessedRun]:
     """KBF + post-processing of simulated runs, frame by frame, as in the services."""
     runs = list(runs)
@@ -115,7 +120,7 @@ def process(
         _, x_tag, v_tag = Odometry(offsets[i], scale_error).tag(
             r.result.s_m[0], speed, X_START_M, 1
         )
-        res = []
+        res, conds = [], []
         T = X.shape[1]
         for j, k in enumerate(range(0, T, frame)):
             sl = slice(k, min(k + frame, T))
@@ -135,7 +140,9 @@ def process(
             o = est.push(creep)
             if o is not None:
                 res.append(o)
-        out.append(ProcessedRun(c, r, offsets[i], res, X[i]))
+                if keep_conditions:
+                    conds.append({**(est.last_conditions or {}), "speed_mps": est.last_speeds})
+        out.append(ProcessedRun(c, r, offsets[i], res, X[i], conds if keep_conditions else None))
     return out
 
 
@@ -158,9 +165,34 @@ def simulate_cases(
     return runs, offsets.tolist()
 
 
-def calibrate(out: Path, *, progress=print) -> dict:
-    """Run the calibration and write the calibration file; return the document."""
+def calibrate(
+    out: Path, *, progress=print, straight_from: Path | None = None, conditions: bool = True
+) -> dict:
+    """Run the calibration and write the calibration file; return the document.
+
+    ``straight_from``: take the straight, constant-speed cells (the (0, 0) condition) from
+    that calibration file instead of simulating them (they are what this function makes of
+    the same seeds: the straight runs do not depend on the conditions); ``conditions``:
+    add the curve and braking cells (:func:`calibrate_conditions`)."""
     t0 = time.perf_counter()
+    if straight_from is not None:
+        doc = json.loads(Path(straight_from).read_text())
+        if doc.get("conditions"):
+            raise ValueError(f"{straight_from} has condition cells: give a straight calibration")
+        progress(f"calibrate: straight cells from {straight_from}")
+    else:
+        doc = _calibrate_straight(progress, t0)
+    if conditions:
+        doc = calibrate_conditions(doc, progress=progress)
+        doc["meta"]["straight_from"] = None if straight_from is None else Path(straight_from).name
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1) + "\n")
+    progress(f"calibration written to {out} in {time.perf_counter() - t0:.0f} s")
+    return doc
+
+
+def _calibrate_straight(progress, t0: float) -> dict:
+    """The straight, constant-speed calibration (format 2: speed x excitation)."""
     cases = calibration_cases()
     samples: dict = {
         fs: [[{c: [] for c in CLASSIFIER_CLASSES} for _ in SCALES] for _ in SPEEDS]
@@ -202,7 +234,7 @@ def calibrate(out: Path, *, progress=print) -> dict:
     excitation = [[float(np.median(cell)) for cell in row] for row in exc_cells]
     all_exc = np.concatenate([np.asarray(c) for row in exc_cells for c in row])
     min_exc = 0.8 * float(np.percentile(all_exc, 1))
-    doc = fit_calibration(
+    return fit_calibration(
         samples,
         excitation,
         {c: float(np.mean(m)) for c, m in mu.items()},
@@ -210,7 +242,278 @@ def calibrate(out: Path, *, progress=print) -> dict:
         min_exc,
         meta,
     )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(doc, indent=1) + "\n")
-    progress(f"calibration written to {out} in {time.perf_counter() - t0:.0f} s")
+
+
+# ----------------------------------------------------------------------------------------
+# Curves and braking: the condition cells (railgrip.estimation.classify CONDITIONS)
+# ----------------------------------------------------------------------------------------
+
+#: [-] nodes of the front wheelset's steady creepage in a curve (CurvingBias.creepage):
+#: 0 (straight) up to what a 1000 m curve with 150 mm cant asks at 20 m/s (1.9e-3)
+CURVE_CREEPAGE = (0.0, 0.6e-3, 1.2e-3, 2.0e-3)
+#: [m/s^2] nodes of the deceleration braked with (issue 13: 0.3-1.0 typical; 0.8 the target)
+BRAKING_MPS2 = (0.0, 0.4, 0.8)
+#: [m/s] speeds of the constant curves (below 15 m/s curve cells are not calibrated: such
+#: windows are unknown)
+CURVE_SPEEDS = (15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0)
+#: [m] cants the curve runs take at each node and speed (two, so that the cells cover
+#: cant deficiency and cant excess at the same steady creepage)
+CURVE_CANTS_M = (0.05, 0.15)
+#: [s] a curve run: straight running for CURVE_LEAD_S (the synchronisation acquires there,
+#: as a train in service enters a curve synchronised: in the curve itself rail that the
+#: cant deficiency saturates may never let the coarse correlation acquire), a clothoid of
+#: CURVE_TRANSITION_M, then the constant curve to the end
+CURVE_DURATION_S = 45.0
+CURVE_LEAD_S = 15.0  # [s]
+CURVE_TRANSITION_M = 80.0  # [m]
+#: [m/s] braking runs: at the top of the envelope for BRAKE_HOLD_S (the synchronisation
+#: locks), then braking at each node of BRAKING_MPS2 to BRAKE_TO_MPS
+BRAKE_FROM_MPS, BRAKE_TO_MPS, BRAKE_HOLD_S = 45.0, 5.0, 20.0
+#: effective number of windows (sum of weights)^2 / sum of squares a class needs in a cell
+#: at every scale; fewer (e.g. a class whose axle slides there: no features) and the class
+#: takes no part in windows weighted on that cell
+MIN_EFFECTIVE_WINDOWS = 30.0
+
+
+def curve_radius_m(creepage: float, cant_m: float, speed_mps: float, bias=None) -> float | None:
+    """[m] the largest radius of a curve with cant ``cant_m`` [m] on which the front
+    wheelset's steady creepage at ``speed_mps`` [m/s] is ``creepage`` [-]
+    (CurvingBias.creepage, on a 0.1 % grid of curvatures 1/20000 .. 1/300 m^-1), or None
+    where even the gentlest curve asks more (the cant's excess alone) or the tightest less."""
+    from railgrip.estimation.adhesion import CurvingBias
+
+    bias = CurvingBias() if bias is None else bias
+    k = np.geomspace(1 / 20000.0, 1 / 300.0, 4000)
+    s = bias.creepage(k, cant_m, speed_mps)
+    if not s[0] < creepage:
+        return None
+    i = int(np.argmax(s >= creepage))
+    if i == 0:
+        return None
+    f = (creepage - s[i - 1]) / (s[i] - s[i - 1])
+    return float(1.0 / (k[i - 1] + f * (k[i] - k[i - 1])))
+
+
+#: [m] body centre to the front wheelset (the curve starts where the front wheelset is
+#: after CURVE_LEAD_S)
+DEFAULT_REACH_M = DEFAULT_SETUP.vehicle.c + DEFAULT_SETUP.vehicle.L
+#: track realisations of the condition cells (three of TRAIN_SEEDS: the cost)
+CONDITION_SEEDS = TRAIN_SEEDS[:3]
+
+
+def condition_cases(seeds=CONDITION_SEEDS, scales=SCALES) -> list[tuple[Case, float, float]]:
+    """(case, duration [s], settle [s]) of the condition cells' runs: constant curves at
+    every node of CURVE_CREEPAGE above 0, speed of CURVE_SPEEDS and cant of CURVE_CANTS_M;
+    braking on straight track at every node of BRAKING_MPS2 above 0."""
+    from railgrip.estimation.adhesion import CurvingBias
+    from railgrip.physics.profile import SpeedProfile
+    from railgrip.physics.track import Curve
+
+    bias = CurvingBias()
+    out = []
+    for v in CURVE_SPEEDS:
+        for s0 in CURVE_CREEPAGE[1:]:
+            for h in CURVE_CANTS_M:
+                r = curve_radius_m(s0, h, v, bias)
+                if r is None:
+                    continue
+                start = X_START_M + v * CURVE_LEAD_S + DEFAULT_REACH_M
+                end = X_START_M + v * CURVE_DURATION_S + 99.0
+                cv = (Curve(start, end, r, h, CURVE_TRANSITION_M),)
+                out += [
+                    (Case(sc, lv, speed_mps=v, seed=sd, curves=cv), CURVE_DURATION_S, SETTLE_S)
+                    for sc in scales
+                    for lv in LEVELS
+                    for sd in seeds
+                ]
+    for a in BRAKING_MPS2[1:]:
+        prof = SpeedProfile.ramp(
+            BRAKE_FROM_MPS,
+            BRAKE_TO_MPS,
+            a,
+            t_start_s=BRAKE_HOLD_S,
+            s0_m=BRAKE_FROM_MPS * BRAKE_HOLD_S,
+        )
+        dur = BRAKE_HOLD_S + (BRAKE_FROM_MPS - BRAKE_TO_MPS) / a
+        out += [
+            (Case(sc, lv, seed=sd, profile=prof), dur, SETTLE_S)
+            for sc in scales
+            for lv in LEVELS
+            for sd in seeds
+        ]
+    return out
+
+
+def _weighted_stats(X: np.ndarray, w: np.ndarray) -> tuple[list, list]:
+    """Weighted mean and covariance (reliability weights) with the straight cells' floor."""
+    W = w.sum()
+    m = (w[:, None] * X).sum(axis=0) / W
+    D = X - m
+    cov = (w[:, None, None] * D[:, :, None] * D[:, None, :]).sum(axis=0) / (W - (w * w).sum() / W)
+    floor = np.diag((0.01 * np.abs(m) + 1e-6) ** 2)
+    return m.tolist(), (cov + floor).tolist()
+
+
+def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    i = np.argsort(x)
+    c = np.cumsum(w[i])
+    return float(x[i][np.searchsorted(c, 0.5 * c[-1])])
+
+
+def calibrate_conditions(straight: dict, *, progress=print, seeds=CONDITION_SEEDS) -> dict:
+    """The calibration ``straight`` (format 2 or 3: its (0, 0) condition is kept as it is)
+    with the condition cells of CURVE_CREEPAGE x BRAKING_MPS2 x its speeds fitted to the
+    windows of :func:`condition_cases`: each window adds its features to every cell with
+    its interpolation weight there (the mean over its samples, as the classifier weighs
+    cells), so that a cell's Gaussian is the weighted mean and covariance of the windows
+    around it. Cells without enough windows of a class (MIN_EFFECTIVE_WINDOWS) are None
+    for that class."""
+    from railgrip.estimation.classify import CONDITIONS, FORMAT, _cell_weights
+
+    t0 = time.perf_counter()
+    speeds = np.array(straight["speeds_mps"], dtype=float)
+    cg, bg = np.array(CURVE_CREEPAGE), np.array(BRAKING_MPS2)
+    nc, nb, nv, ne = cg.size, bg.size, speeds.size, len(SCALES)
+    n_cells = nc * nb * nv
+    # per feature set, class, scale: lists of (phi, cell indices, weights)
+    acc = {fs: {c: [[] for _ in SCALES] for c in CLASSIFIER_CLASSES} for fs in FEATURE_SETS}
+    exc_acc = [[] for _ in SCALES]  # (excitation, cell indices, weights)
+    cases = condition_cases(seeds)
+    groups: dict = {}
+    for case, dur, settle in cases:
+        groups.setdefault(
+            (dur, settle, case.speed_mps if case.profile is None else -1, case.curves), []
+        ).append(case)
+    w = np.empty(n_cells)
+    for gi, ((dur, settle, _, _), batch) in enumerate(groups.items()):
+        runs, offsets = simulate_cases(batch, rng_seed=1000 + gi, duration=dur)
+        for pr in process(runs, offsets=offsets, duration_s=dur, keep_conditions=True):
+            cls = LEVEL_CLASS[pr.case.level]
+            j = SCALES.index(pr.case.scale)
+            for o, cond in zip(pr.results, pr.conditions, strict=True):
+                if o.t_ns / 1e9 < settle or o.features.get("excitation_m") is None:
+                    continue
+                if "curve_creepage" not in cond:  # straight, constant speed
+                    continue
+                V = np.asarray(cond["speed_mps"], dtype=float)
+                C = np.minimum(cond["curve_creepage"], cg[-1])
+                B = np.minimum(cond["braking_mps2"], bg[-1])
+                if V.min() < speeds[0] or V.max() > speeds[-1]:
+                    continue
+                _cell_weights(
+                    cg, bg, speeds, np.ascontiguousarray(C), np.ascontiguousarray(B), V, w
+                )
+                idx = np.flatnonzero(w > 0.0)
+                idx = idx[idx >= nv]  # the (0, 0) condition stays the straight runs'
+                if idx.size == 0:
+                    continue
+                wi = w[idx].copy()
+                exc_acc[j].append((o.features["excitation_m"], idx, wi))
+                for fs, names in FEATURE_SETS.items():
+                    phi = feature_vector(o.features, names)
+                    if phi is not None:
+                        acc[fs][cls][j].append((phi, idx, wi))
+        progress(
+            f"calibrate conditions: group {gi + 1}/{len(groups)} done "
+            f"({time.perf_counter() - t0:.0f} s)"
+        )
+
+    def per_cell(items):
+        """cell -> (rows, weights)."""
+        out: dict = {}
+        for val, idx, wi in items:
+            for i, wv in zip(idx.tolist(), wi.tolist(), strict=True):
+                out.setdefault(i, ([], []))
+                out[i][0].append(val)
+                out[i][1].append(wv)
+        return out
+
+    def grid_of(fn):
+        return [[[fn(ic, ib, iv) for iv in range(nv)] for ib in range(nb)] for ic in range(nc)]
+
+    exc_cells = [per_cell(items) for items in exc_acc]
+    straight_exc = straight["excitation_m"]
+    if straight.get("conditions"):
+        straight_exc = straight_exc[0][0]
+
+    def exc_at(ic, ib, iv):
+        if ic == 0 and ib == 0:
+            return straight_exc[iv]
+        i = (ic * nb + ib) * nv + iv
+        vals = []
+        for j in range(ne):
+            cell = exc_cells[j].get(i)
+            vals.append(
+                None if cell is None else _weighted_median(np.array(cell[0]), np.array(cell[1]))
+            )
+        return vals
+
+    doc = {
+        "format": FORMAT,
+        "speeds_mps": list(straight["speeds_mps"]),
+        "conditions": {CONDITIONS[0]: list(CURVE_CREEPAGE), CONDITIONS[1]: list(BRAKING_MPS2)},
+        "excitation_m": grid_of(exc_at),
+        "min_excitation_m": straight["min_excitation_m"],
+        "meta": {},
+        "sets": {},
+    }
+    n_eff: dict = {}
+    for fs in FEATURE_SETS:
+        cal = straight["sets"][fs]
+        classes = {}
+        for c in CLASSIFIER_CLASSES:
+            old = cal["classes"][c]
+            if straight.get("conditions"):
+                old_mean, old_cov = old["mean"][0][0], old["cov"][0][0]
+            else:
+                old_mean, old_cov = old["mean"], old["cov"]
+            cells = [per_cell(acc[fs][c][j]) for j in range(ne)]
+            n_eff.setdefault(fs, {})[c] = {}
+
+            def stats(ic, ib, iv, cells=cells, old_mean=old_mean, old_cov=old_cov, fs=fs, c=c):
+                if ic == 0 and ib == 0:
+                    return old_mean[iv], old_cov[iv]
+                i = (ic * nb + ib) * nv + iv
+                out_m, out_c, effs = [], [], []
+                for j in range(ne):
+                    cell = cells[j].get(i)
+                    if cell is None:
+                        effs.append(0.0)
+                        continue
+                    X, wv = np.array(cell[0]), np.array(cell[1])
+                    effs.append(float(wv.sum() ** 2 / (wv * wv).sum()))
+                    m, cv = _weighted_stats(X, wv)
+                    out_m.append(m)
+                    out_c.append(cv)
+                n_eff[fs][c][f"{ic},{ib},{iv}"] = [round(e, 1) for e in effs]
+                if min(effs) < MIN_EFFECTIVE_WINDOWS:
+                    return None, None
+                return out_m, out_c
+
+            st = grid_of(stats)
+            classes[c] = {
+                "mean": [[[x[0] for x in row] for row in plane] for plane in st],
+                "cov": [[[x[1] for x in row] for row in plane] for plane in st],
+                "mu_true": old["mu_true"],
+            }
+        doc["sets"][fs] = {"features": list(FEATURE_SETS[fs]), "classes": classes}
+    doc["meta"] = {
+        **{k: v for k, v in straight.get("meta", {}).items() if k != "conditions"},
+        "conditions": {
+            "curve_creepage": list(CURVE_CREEPAGE),
+            "braking_mps2": list(BRAKING_MPS2),
+            "curve_speeds_mps": list(CURVE_SPEEDS),
+            "curve_cants_m": list(CURVE_CANTS_M),
+            "curve_duration_s": CURVE_DURATION_S,
+            "curve_lead_s": CURVE_LEAD_S,
+            "curve_transition_m": CURVE_TRANSITION_M,
+            "braking_from_to_mps": [BRAKE_FROM_MPS, BRAKE_TO_MPS],
+            "braking_hold_s": BRAKE_HOLD_S,
+            "seeds": list(seeds),
+            "min_effective_windows": MIN_EFFECTIVE_WINDOWS,
+            "effective_windows": n_eff,
+            "seconds": round(time.perf_counter() - t0, 1),
+        },
+    }
+    progress(f"calibrate conditions: {time.perf_counter() - t0:.0f} s")
     return doc

@@ -156,7 +156,9 @@ def _run(seed: int, duration_s: float, **kw) -> list[ProcessedRun]:
         noise=OPERATIONAL_NOISE,
         noise_seed=NOISE_SEED,
     )
-    return process(runs, classifier=load_classifier("with_track"), duration_s=duration_s)
+    return process(
+        runs, classifier=load_classifier("with_track"), duration_s=duration_s, keep_conditions=True
+    )
 
 
 def _r2(pr: ProcessedRun, keep: np.ndarray, correction: np.ndarray | None = None) -> float:
@@ -194,14 +196,24 @@ def _cells(table: dict) -> list:
 
 
 class _Tally:
-    """Windows by scale and true class, counted by the class given."""
+    """Windows by scale and true class, counted by the class given, and the unknown ones by
+    why (:meth:`railgrip.estimation.classify.Classifier.decide`)."""
 
     def __init__(self):
         self.n: dict[tuple[str, str], Counter] = {}
+        self.why: dict[str, Counter] = {}
+        self._clf = load_classifier("with_track")
 
     def add(self, pr: ProcessedRun, windows) -> None:
         key = (pr.case.scale, LEVEL_CLASS[pr.case.level])
         self.n.setdefault(key, Counter()).update(o.adhesion_class for o in windows)
+        cond = dict(zip(map(id, pr.results), pr.conditions or (), strict=False))
+        why = self.why.setdefault(key[1], Counter())
+        for o in windows:
+            if o.adhesion_class == "unknown" and id(o) in cond:
+                c = dict(cond[id(o)])
+                v = c.pop("speed_mps")
+                why[self._clf.decide(o.features, v, **c)[3] or "decided"] += 1
 
     @staticmethod
     def _summary(c: Counter, cls: str) -> dict:
@@ -219,6 +231,7 @@ class _Tally:
             total = sum((c for (_, k), c in self.n.items() if k == cls), Counter())
             out[cls] = {
                 **self._summary(total, cls),
+                "unknown_by_reason": dict(sorted(self.why.get(cls, Counter()).items())),
                 "by_scale": {
                     s: self._summary(self.n.get((s, cls), Counter()), cls) for s in SCALES
                 },

@@ -62,6 +62,10 @@ def test_quick_envelope_json_layout(quick):
             assert r["windows"] > 0 and 0.0 <= r["accuracy"] <= r["decided"] <= 1.0
             assert sum(r["classed"].values()) == r["windows"]
             assert sum(b["windows"] for b in r["by_scale"].values()) == r["windows"]
+            # every unknown window has its reason, the classifier's decide agreeing with the
+            # estimator's answer
+            assert sum(r["unknown_by_reason"].values()) == r["classed"]["unknown"]
+            assert "decided" not in r["unknown_by_reason"]
     assert list(d["classification_straight_by_speed"]) == speeds
     runs = d["departure"]["runs"]
     assert len(runs) == len(SCALES) * len(LEVELS)

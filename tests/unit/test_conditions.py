@@ -1,0 +1,239 @@
+"""The classifier's condition axes: curves (the front wheelset's steady creepage) and braking.
+
+Closed forms and invariants: the trilinear weights reproduce the point they interpolate
+(linear precision) and sum to one; Gaussians whose means are linear in the conditions are
+interpolated exactly; the straight, constant-speed condition of a calibration with condition
+cells classifies exactly as the calibration without them; a class without statistics in a
+cell takes no part there; the steady creepage against a direct solve of the linear model;
+the estimator's deceleration against a constant-rate ramp; the calibration's weighted
+statistics against numpy's weighted covariance.
+"""
+
+import copy
+
+import numpy as np
+import pytest
+
+from railgrip.estimation.adhesion import CurvingBias
+from railgrip.estimation.chain import make_estimator
+from railgrip.estimation.classify import CONDITIONS, FORMAT, Classifier, _cell_weights
+from railgrip.physics.params import DEFAULT_SETUP
+from railgrip.physics.vehicle import WHEELSET_DOF, linear_curving_steady_state
+from railgrip.records import CreepEstimate
+from railgrip.reproduce.calibration import _weighted_stats, curve_radius_m
+
+NAMES = ("pole_freq_hz_avg", "pole_damping_avg")
+SPEEDS = np.array([10.0, 20.0, 30.0])
+CG = np.array([0.0, 1e-3, 2e-3])  # curve creepage nodes [-]
+BG = np.array([0.0, 0.5])  # braking nodes [m/s^2]
+EXC = (1e-3, 4e-3)
+
+
+def _mean(cls_shift, c, b, v, e):
+    """A class mean linear in (curve creepage, braking, speed), per excitation cell."""
+    return [cls_shift + 1.0 + 300.0 * c + 0.8 * b + 0.01 * v + 0.1 * e, 2.0 + 0.5 * b - 100.0 * c]
+
+
+COV = [[0.04, 0.01], [0.01, 0.09]]
+
+
+def conditioned(drop=None) -> dict:
+    """A calibration with the condition axes; ``drop`` (class, cell (ic, ib, iv)) left None."""
+    classes = {}
+    for cls, shift in (("good", 0.0), ("vlow", 3.0)):
+        mean = [
+            [[[_mean(shift, c, b, v, e) for e in range(2)] for v in SPEEDS] for b in BG] for c in CG
+        ]
+        cov = [[[[COV, COV] for _ in SPEEDS] for _ in BG] for _ in CG]
+        if drop is not None and drop[0] == cls:
+            ic, ib, iv = drop[1]
+            mean[ic][ib][iv] = None
+            cov[ic][ib][iv] = None
+        classes[cls] = {"mean": mean, "cov": cov, "mu_true": 0.4 if cls == "good" else 0.03}
+    return {
+        "format": FORMAT,
+        "speeds_mps": SPEEDS.tolist(),
+        "conditions": {CONDITIONS[0]: CG.tolist(), CONDITIONS[1]: BG.tolist()},
+        "excitation_m": [[[list(EXC) for _ in SPEEDS] for _ in BG] for _ in CG],
+        "min_excitation_m": 5e-4,
+        "sets": {"without_track": {"features": list(NAMES), "classes": classes}},
+    }
+
+
+def straight_only(doc: dict) -> dict:
+    """The same calibration's (0, 0) condition alone, in the format without conditions."""
+    out = copy.deepcopy(doc)
+    del out["conditions"]
+    out["format"] = "railgrip-calibration/2"
+    out["excitation_m"] = doc["excitation_m"][0][0]
+    for m in out["sets"]["without_track"]["classes"].values():
+        m["mean"], m["cov"] = m["mean"][0][0], m["cov"][0][0]
+    return out
+
+
+def test_cell_weights_are_a_partition_of_unity_with_linear_precision():
+    rng = np.random.default_rng(3)
+    nodes = np.stack(np.meshgrid(CG, BG, SPEEDS, indexing="ij"), axis=-1).reshape(-1, 3)
+    w = np.empty(nodes.shape[0])
+    for _ in range(50):
+        n = int(rng.integers(1, 40))
+        C = rng.uniform(0, CG[-1], n)
+        B = rng.uniform(0, BG[-1], n)
+        V = rng.uniform(SPEEDS[0], SPEEDS[-1], n)
+        _cell_weights(CG, BG, SPEEDS, C, B, V, w)
+        assert w.min() >= 0 and w.sum() == pytest.approx(1.0, abs=1e-12)
+        # the weights reproduce the window's mean point (trilinear: exact for linear functions)
+        np.testing.assert_allclose(w @ nodes, [C.mean(), B.mean(), V.mean()], rtol=1e-12)
+    # a node carries all the weight
+    _cell_weights(CG, BG, SPEEDS, np.array([1e-3]), np.array([0.5]), np.array([20.0]), w)
+    assert w[(1 * BG.size + 1) * SPEEDS.size + 1] == 1.0 and w.sum() == 1.0
+
+
+def test_means_linear_in_the_conditions_are_interpolated_exactly():
+    clf = Classifier(conditioned(), feature_set="without_track")
+    c, b, v = 0.7e-3, 0.3, 17.0
+    phi = np.array(_mean(0.0, c, b, v, 0))  # the good class's mean there, excitation cell 0
+    post, d2 = clf.posterior(phi, v, np.log(EXC[0]), curve_creepage=c, braking_mps2=b)
+    assert d2 == pytest.approx(0.0, abs=1e-18)  # at the good class's interpolated mean
+    assert post["good"] > 0.999
+    # over a window the mean of its samples' weights: still exact for linear means
+    C, B, V = np.linspace(0, 2 * c, 9), np.full(9, b), np.linspace(12.0, 22.0, 9)
+    phi = np.array(_mean(0.0, C.mean(), b, V.mean(), 0))
+    _, d2 = clf.posterior(phi, V, np.log(EXC[0]), curve_creepage=C, braking_mps2=B)
+    assert d2 == pytest.approx(0.0, abs=1e-18)
+
+
+def test_the_straight_condition_is_the_calibration_without_conditions():
+    doc = conditioned()
+    full = Classifier(doc, feature_set="without_track")
+    plain = Classifier(straight_only(doc), feature_set="without_track")
+    rng = np.random.default_rng(8)
+    for _ in range(30):
+        phi = rng.normal([2.5, 2.0], 1.5)
+        f = {NAMES[0]: phi[0], NAMES[1]: phi[1], "excitation_m": rng.uniform(1e-3, 4e-3)}
+        V = rng.uniform(10.0, 30.0, 7)
+        got = full.decide(f, V)
+        assert got == full.decide(f, V, curve_creepage=np.zeros(7), braking_mps2=0.0)
+        assert got == plain.decide(f, V)  # bit for bit
+
+
+def test_outside_the_grid_or_on_uncalibrated_cells_is_unknown():
+    f = {NAMES[0]: 1.3, NAMES[1]: 2.0, "excitation_m": 1e-3}
+    clf = Classifier(conditioned(), feature_set="without_track")
+    assert clf.decide(f, 20.0, curve_creepage=2.1e-3)[3] == "condition"
+    assert clf.decide(f, 20.0, braking_mps2=0.51)[3] == "condition"
+    assert clf.decide(f, 20.0, curve_creepage=1e-3)[0] == "good"
+    # vlow without statistics at (1e-3, 0, 20 m/s): there only good takes part
+    part = Classifier(conditioned(("vlow", (1, 0, 1))), feature_set="without_track")
+    post, _ = part.posterior(np.array([1.3, 2.0]), 20.0, np.log(1e-3), curve_creepage=1e-3)
+    assert set(post) == {"good"} and post["good"] == 1.0
+    post, _ = part.posterior(np.array([1.3, 2.0]), 20.0, np.log(1e-3), curve_creepage=0.0)
+    assert set(post) == {"good", "vlow"}  # straight: both
+    # a vlow-like window there is no good window either: an outlier, never "good"
+    vl = dict(f, **{NAMES[0]: _mean(3.0, 1e-3, 0, 20, 0)[0]})
+    assert part.decide(vl, 20.0, curve_creepage=1e-3)[3] == "outlier"
+
+
+def test_curve_creepage_is_the_linear_models_steady_creepage():
+    bias = CurvingBias(DEFAULT_SETUP)
+    c, p = DEFAULT_SETUP.contact, DEFAULT_SETUP.vehicle
+    iy, ipsi = (int(i) for i in WHEELSET_DOF[0])
+    for R, h, V in ((1000.0, 0.15, 30.0), (2500.0, 0.06, 45.0), (1500.0, 0.0, 12.0)):
+        q = linear_curving_steady_state(DEFAULT_SETUP, V, 1.0 / R, h)
+        sx = -c.conicity * q[iy] / c.r0 - p.l / R
+        want = np.hypot(sx, q[ipsi])
+        assert float(bias.creepage(1.0 / R, h, V)) == pytest.approx(want, rel=1e-9)
+        assert float(bias.creepage(0.0, 0.0, V)) == 0.0
+    # the calibration's curves ask their node's creepage
+    r = curve_radius_m(1.2e-3, 0.05, 30.0, bias)
+    assert float(bias.creepage(1.0 / r, 0.05, 30.0)) == pytest.approx(1.2e-3, rel=1e-3)
+    assert curve_radius_m(1e-5, 0.15, 15.0, bias) is None  # the cant's excess alone asks more
+
+
+class Asked:
+    """A classifier by the declared interface: records the conditions it is given."""
+
+    def __init__(self):
+        self.asked = []
+
+    def classify(self, features, speed_mps, **conditions):
+        self.asked.append((np.asarray(speed_mps), conditions))
+        return "unknown", None, 0.0
+
+
+def test_the_estimator_gives_the_deceleration_it_brakes_with():
+    # a train braking at 0.8 m/s^2 from 30 m/s: each window's braking condition is 0.8 m/s^2
+    # sample by sample (the speed's fall over 10 ms), none at constant speed
+    rate, a = 100.0, 0.8
+    t = np.arange(2000) / rate
+    v = np.where(t < 10.0, 30.0, 30.0 - a * (t - 10.0))
+    s = np.cumsum(v) / rate
+    X = np.zeros((t.size, 18))
+    X[:, 0] = 1e-3 * np.sin(2 * np.pi * s / 20.0)  # some wheelset motion
+    clf = Asked()
+    est = make_estimator(clf, None, every_frame=True)
+    for j, k in enumerate(range(0, t.size, 10)):
+        sl = slice(k, k + 10)
+        est.push(
+            CreepEstimate(
+                fleet="f",
+                train="t",
+                seq=j,
+                t0_ns=k * 10_000_000,
+                rate_hz=rate,
+                route="r",
+                direction=1,
+                chainage_m=100.0 + s[sl],
+                speed_mps=v[sl],
+                x=X[sl],
+                sensor_seq=j,
+            )
+        )
+    braking = [c for V, c in clf.asked if V.min() < 30.0 - 5 * a]  # windows wholly braking
+    steady = [c for V, c in clf.asked if V.min() == 30.0]
+    assert braking and steady and all(c == {} for c in steady)
+    for c in braking:
+        np.testing.assert_allclose(c["braking_mps2"], a, rtol=1e-9)
+        np.testing.assert_array_equal(c["curve_creepage"], 0.0)
+
+
+def test_weighted_statistics_are_numpys_weighted_mean_and_covariance():
+    rng = np.random.default_rng(2)
+    X = rng.normal([1.0, -2.0, 5.0], [0.3, 0.5, 1.0], (200, 3))
+    w = rng.uniform(0.0, 1.0, 200)
+    m, cov = _weighted_stats(X, w)
+    want_m = np.average(X, axis=0, weights=w)
+    floor = np.diag((0.01 * np.abs(want_m) + 1e-6) ** 2)
+    np.testing.assert_allclose(m, want_m, rtol=1e-12)
+    np.testing.assert_allclose(cov, np.cov(X, rowvar=False, aweights=w) + floor, rtol=1e-10)
+
+
+def test_a_braking_window_without_track_features_is_low_where_the_axle_slides():
+    # without-track statistics in which low and very low coincide (a slide looks the same on
+    # both) and lie far from good; the with-track set has no features in the window
+    doc = conditioned()
+    cls = doc["sets"]["without_track"]["classes"]
+    cls["low"] = copy.deepcopy(cls["vlow"]) | {"mu_true": 0.06}
+    wt = copy.deepcopy(doc["sets"]["without_track"])
+    for m in wt["classes"].values():  # three features: the first two's statistics, padded
+        m["mean"] = np.pad(np.array(m["mean"]), [(0, 0)] * 4 + [(0, 1)]).tolist()
+        m["cov"] = np.pad(np.array(m["cov"]), [(0, 0)] * 4 + [(0, 1), (0, 1)]).tolist()
+        m["cov"] = (np.array(m["cov"]) + np.diag([0, 0, 1.0])).tolist()
+    doc["sets"]["with_track"] = wt | {"features": ["f22", "log_mu_fit", "log_saturation"]}
+    kw = {"min_confidence": 0.97, "reject_good_d2": 10.0}
+    fallback = Classifier(doc, feature_set="without_track", **kw)
+    clf = Classifier(doc, feature_set="with_track", slide_fallback=fallback, **kw)
+    slid = {NAMES[0]: _mean(3.0, 0, 0.4, 20.0, 0)[0], NAMES[1]: 2.2, "excitation_m": 1e-3}
+    slid |= {"f22": None, "mu_fit": None, "saturation": None}
+    got = clf.decide(slid, 20.0, braking_mps2=0.4)
+    assert got[0] == "low" and got[3] == "slide" and got[2] >= 0.97
+    assert got[1] == pytest.approx((0.06 + 0.03) / 2)  # equal posteriors of low and very low
+    # not braking, or without a fallback: unknown, the features missing
+    assert clf.decide(slid, 20.0)[3] == "missing"
+    assert (
+        Classifier(doc, feature_set="with_track", **kw).decide(slid, 20.0, braking_mps2=0.4)[3]
+        == "missing"
+    )
+    # good adhesion's without-track features while braking: no slide, still unknown
+    good = slid | {NAMES[0]: _mean(0.0, 0, 0.4, 20.0, 0)[0], NAMES[1]: 2.2}
+    assert clf.decide(good, 20.0, braking_mps2=0.4)[3] == "missing"
