@@ -478,6 +478,10 @@ def _spec(s: _Spec, **kw) -> Any:
 #: schema name without version ("railgrip.SensorFrame") -> class
 RECORD_TYPES: dict[str, type] = {}
 BY_SCHEMA: dict[str, type] = {}  # full schema ("railgrip.SensorFrame/1") -> class
+#: an older version of a record type this build still reads ("railgrip.CreepEstimate/1") ->
+#: (class, the values of the fields that version lacks): its wire map is read as the current
+#: version's with those fields added (:func:`upgrade`)
+OLDER_SCHEMAS: dict[str, tuple[type, dict[str, Any]]] = {}
 #: the fields that travel under another name than their own (the schemas' property names)
 WIRE_KEYS = {"adhesion_class": "class"}
 #: sets a slot of a frozen record (normalising in __post_init__, filling in the codec's decode)
@@ -489,6 +493,9 @@ class _Record:
 
     __slots__ = ()
     SCHEMA: ClassVar[str]
+    #: older versions this build reads: full schema name -> {field: value} of the fields that
+    #: version did not have (registered in OLDER_SCHEMAS)
+    READS_OLDER: ClassVar[dict[str, dict[str, Any]]] = {}
     #: (field name, wire key, spec), in field order; set by _register
     _FIELDS: ClassVar[tuple[tuple[str, str, _Spec], ...]]
     #: field name -> (wire key, spec); set by _register
@@ -600,6 +607,29 @@ def _register(cls: type) -> type:
         raise TypeError(f"{cls.__name__}.SCHEMA {cls.SCHEMA!r} is not 'railgrip.<Type>/<int>'")
     RECORD_TYPES[name] = cls
     BY_SCHEMA[cls.SCHEMA] = cls
+    for older, fills in cls.READS_OLDER.items():
+        o_name, _, o_version = older.partition("/")
+        if o_name != name or not o_version.isdigit() or int(o_version) >= int(version):
+            raise TypeError(f"{cls.__name__}.READS_OLDER: {older!r} is no older {name}")
+        unknown = set(fills) - set(cls._BY_NAME)
+        if unknown:
+            raise TypeError(f"{cls.__name__}.READS_OLDER[{older!r}]: no fields {unknown}")
+        OLDER_SCHEMAS[older] = (cls, dict(fills))
+    return cls
+
+
+def upgrade(obj: dict[str, Any]) -> type | None:
+    """For the wire map ``obj`` of an older version this build reads (:data:`OLDER_SCHEMAS`):
+    make it, in place, the current version's map (``schema`` the current one, the fields the
+    older version lacks at their stated values) and return its class; None for any other map.
+    """
+    entry = OLDER_SCHEMAS.get(obj.get("schema")) if type(obj.get("schema")) is str else None
+    if entry is None:
+        return None
+    cls, fills = entry
+    obj["schema"] = cls.SCHEMA
+    for fname, v in fills.items():
+        obj.setdefault(cls._BY_NAME[fname][0], v)
     return cls
 
 
@@ -789,18 +819,29 @@ class CreepEstimate(_TrainHeader):
 
     ``x``, shape (n, 18): the 18 states in the order of Ward et al. 2012 eq. 29; the last four
     are F_FF, F_FR [N] (lateral creep forces) and M_FF, M_FR [N m] (yaw creep moments).
+    ``sensors`` is the sensor set of the frame they were estimated from
+    (:mod:`railgrip.sensorsets`), on the wire in every version-2 map: the post-processing
+    chooses its calibration by it. Version 1 had no ``sensors`` and reads as ``ideal`` (the
+    one set there was); a build that reads version 1 only refuses version 2
+    (``schema_version``) rather than take an inertial train's estimates for ideal ones.
     """
 
-    SCHEMA: ClassVar[str] = "railgrip.CreepEstimate/1"
+    SCHEMA: ClassVar[str] = "railgrip.CreepEstimate/2"
+    READS_OLDER: ClassVar[dict[str, dict[str, Any]]] = {
+        "railgrip.CreepEstimate/1": {"sensors": DEFAULT_SENSORS}
+    }
     x: np.ndarray = _spec(_Array("<f8", 18))
     #: seq of the SensorFrame these estimates came from
     sensor_seq: int = _spec(_Int(0))
+    #: the sensor set of that frame
+    sensors: str = _spec(_Str(tuple(SENSOR_SETS)), default=DEFAULT_SENSORS)
 
     @classmethod
     def of(cls, frame: SensorFrame, x: Any, seq: int) -> CreepEstimate:
         """The estimates ``x`` (n, 18) of the samples of ``frame``, as number ``seq`` of the
-        train's creep stream: the frame's header (identity, times, tags, origin) carried over."""
-        return cls(**frame.header(), seq=seq, x=x, sensor_seq=frame.seq)
+        train's creep stream: the frame's header (identity, times, tags, origin) and its
+        sensor set carried over."""
+        return cls(**frame.header(), seq=seq, x=x, sensor_seq=frame.seq, sensors=frame.sensors)
 
 
 @_register

@@ -50,6 +50,7 @@ from railgrip.records import (
     _Int,
     _Spec,
     _Str,
+    upgrade,
 )
 from railgrip.resources import folder
 
@@ -199,9 +200,11 @@ def _resolve_schema(schema: Any) -> type:
             f"schema {schema!r} is not a railgrip message type; known: "
             + ", ".join(c.SCHEMA for c in BY_SCHEMA.values()),
         )
+    reads = [cls.SCHEMA, *cls.READS_OLDER]
     raise SchemaVersionError(
         "schema_version",
-        f"schema {schema!r}: this build reads {cls.SCHEMA!r} only; upgrade railgrip to read it",
+        f"schema {schema!r}: this build reads {' and '.join(map(repr, reads))} only; "
+        "upgrade railgrip to read it",
     )
 
 
@@ -224,8 +227,8 @@ def _open(payload: bytes, expect: type | tuple[type, ...] | None) -> tuple[type,
     except KeyError:
         raise _fail("missing_field", "message has no 'schema' field") from None
     cls = BY_SCHEMA.get(schema) if type(schema) is str else None
-    if cls is None:
-        cls = _resolve_schema(schema)
+    if cls is None:  # an older version this build reads becomes the current one's map
+        cls = upgrade(obj) or _resolve_schema(schema)
     if expect is not None and cls is not expect and not (type(expect) is tuple and cls in expect):
         names = expect if type(expect) is tuple else (expect,)
         raise _fail(

@@ -54,7 +54,7 @@ import railgrip
 from railgrip.errors import MessageError, RecordingError
 from railgrip.io.codec import decode, encode, schema_json, to_jsonable
 from railgrip.io.keys import is_truth_key, parse_train_key
-from railgrip.records import RECORD_TYPES, Record
+from railgrip.records import OLDER_SCHEMAS, RECORD_TYPES, Record
 
 __all__ = [
     "CHUNK_BYTES",
@@ -110,9 +110,14 @@ def _recover_hint(path: Path | str) -> str:
 
 
 def _class_for_schema(name: str) -> type | None:
+    """The record class of a channel's schema: its current version or an older one this
+    build reads (:data:`railgrip.records.OLDER_SCHEMAS`; the codec upgrades each message)."""
     base, _, _ = name.partition("/")
     cls = RECORD_TYPES.get(base)
-    return cls if cls is not None and cls.SCHEMA == name else None
+    if cls is not None and cls.SCHEMA == name:
+        return cls
+    older = OLDER_SCHEMAS.get(name)
+    return older[0] if older is not None else None
 
 
 def _check_time(what: str, t: Any) -> int:
@@ -937,14 +942,16 @@ def recover(src: str | os.PathLike, dst: str | os.PathLike) -> int:
                 dropped += 1
                 continue
             try:
-                decode(record.data, expect=cls)
+                msg = decode(record.data, expect=cls)
             except MessageError:
                 dropped += 1
                 continue
+            # an older version's message is written as the current one (its channel's schema)
+            data = record.data if schema.name == cls.SCHEMA else encode(msg)
             out.write_encoded(
                 channel.topic,
                 cls,
-                record.data,
+                data,
                 record.log_time,
                 record.publish_time,
                 sequence=record.sequence,

@@ -242,7 +242,7 @@ def test_no_track_runs_the_ar2_estimator_only(sim):
 def bad_payloads(m: CreepEstimate) -> dict[str, bytes]:
     """One payload per decode rejection reason, built from a good creep estimate."""
     version = wire(m)
-    version["schema"] = "railgrip.CreepEstimate/2"
+    version["schema"] = "railgrip.CreepEstimate/3"
     missing = wire(m)
     del missing["sensor_seq"]
     nan = wire(m)

@@ -197,8 +197,10 @@ def test_round_trip(msg):
         else:
             assert type(b) is type(a) and b == a
     # Alert/2: alerts with a lifecycle; TrackChunk/3: the route's curvature and cant (2), its
-    # version and the chunk's checksum (3)
-    version = 3 if isinstance(msg, TrackChunk) else 2 if isinstance(msg, Alert) else 1
+    # version and the chunk's checksum (3); CreepEstimate/2: the sensor set
+    version = (
+        3 if isinstance(msg, TrackChunk) else 2 if isinstance(msg, Alert | CreepEstimate) else 1
+    )
     assert wire(msg)["schema"] == msg.SCHEMA == f"railgrip.{type(msg).__name__}/{version}"
 
 

@@ -213,6 +213,9 @@ def test_creep_estimate_of_a_frame_carries_the_header_over():
         100.0,
     )
     assert est.chainage_m is frame.chainage_m and np.array_equal(est.x, x)
+    assert est.sensors == frame.sensors == "ideal"
     assert set(frame.header()) | {"seq"} == {
-        f.name for f in dataclasses.fields(CreepEstimate) if f.name not in ("x", "sensor_seq")
+        f.name
+        for f in dataclasses.fields(CreepEstimate)
+        if f.name not in ("x", "sensor_seq", "sensors")
     }
