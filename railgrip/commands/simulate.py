@@ -21,6 +21,7 @@ show a date rather than 1970.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import sys
@@ -32,10 +33,19 @@ from railgrip.errors import ConfigError, RailgripError
 from railgrip.physics.journey import ChainagePatch, Journey
 from railgrip.physics.params import ContactParams, VehicleSetup
 from railgrip.physics.profile import SpeedProfile
-from railgrip.physics.sensors import Odometry, SensorNoise, SlideLog
+from railgrip.physics.sensors import (
+    PART_RATE_HZ,
+    MemsSensors,
+    MemsStream,
+    Odometry,
+    SensorNoise,
+    SlideLog,
+    channel_truth,
+)
 from railgrip.physics.simulate import SimConfig, simulate
 from railgrip.physics.track import save, synthesize
 from railgrip.records import LEVELS
+from railgrip.sensorsets import SENSOR_SETS
 
 X_START_M = 50.0  # [m] chainage of the body centre at t = 0
 
@@ -140,6 +150,14 @@ def configure(parser) -> None:
     )
     parser.add_argument("--noise-seed", type=int, default=0, metavar="N", help="noise seed")
     parser.add_argument(
+        "--sensors",
+        choices=tuple(SENSOR_SETS),
+        default="ideal",
+        help="sensor set of the frames (railgrip/sensorsets.py): ideal (the model's states "
+        "with --noise) or inertial (MEMS parts of the ADIS16470's figures at their 500 Hz, "
+        "averaged and decimated to --rate, drawn from --noise-seed; --noise does not apply)",
+    )
+    parser.add_argument(
         "--odometry-offset", type=float, default=0.0, metavar="M", help="odometry offset [m]"
     )
     parser.add_argument(
@@ -178,6 +196,37 @@ def configure(parser) -> None:
     )
 
 
+def _measured(args, journey: Journey, setup: VehicleSetup):
+    """(the simulation at ``--rate``, what the sensors of ``--sensors`` measure of it).
+
+    ideal: the model's outputs with :meth:`SensorNoise.realistic` of ``--noise``. inertial:
+    the run simulated at the parts' rate (:data:`PART_RATE_HZ`, D times ``--rate``), its
+    channels' truth (:func:`channel_truth`) measured by one :class:`MemsStream` (the parts
+    powered on once, drawn from ``--noise-seed``), the truth kept at every D-th sample, the
+    output sample k at part sample k D (as ``railgrip fleet simulate`` measures a train).
+    """
+    rng = np.random.default_rng(args.noise_seed)
+    if args.sensors == "ideal":
+        cfg = SimConfig(duration_s=args.duration, rate_hz=args.rate, setup=setup)
+        res = simulate(journey.vehicle_run(), cfg).vehicle(0)
+        return res, SensorNoise.realistic(args.noise).apply(res.outputs[0], rng)
+    mems = MemsSensors(part_rate_hz=PART_RATE_HZ)
+    D = mems.decimation(args.rate)
+    cfg = SimConfig(duration_s=args.duration, rate_hz=args.rate * D, setup=setup)
+    hi = simulate(journey.vehicle_run(), cfg).vehicle(0)
+    truth = channel_truth(hi, mems.sensors, setup)[0]
+    T = truth.shape[0] // D * D
+    measured = MemsStream(mems, args.rate, rng).feed(truth[:T])
+    # the truth at --rate: every D-th sample of each (N, T, ...) array, t_s (T,) alike
+    every = {f.name: getattr(hi, f.name) for f in dataclasses.fields(hi)}
+    for name, a in every.items():
+        if name == "t_s":
+            every[name] = a[:T:D]
+        elif name != "final_state":
+            every[name] = a[:, :T:D]
+    return dataclasses.replace(hi, **every), measured
+
+
 def run(args) -> int:
     from railgrip.io.frames import TrainStream, frames
     from railgrip.io.recording import DEFAULT_START, TIME_BASE_KEY, RecordingWriter, parse_start
@@ -206,11 +255,8 @@ def run(args) -> int:
     journey = Journey(
         track, X_START_M, 1, speed, args.duration, base, patches, setup=setup, profile=profile
     )
-    cfg = SimConfig(duration_s=args.duration, rate_hz=args.rate, setup=setup)
     print(f"simulating {args.duration:g} s {what} ...", file=sys.stderr)
-    res = simulate(journey.vehicle_run(), cfg).vehicle(0)
-    noise = SensorNoise.realistic(args.noise)
-    measured = noise.apply(res.outputs[0], np.random.default_rng(args.noise_seed))
+    res, measured = _measured(args, journey, setup)
     odo = Odometry(args.odometry_offset, args.odometry_scale)
     v_true = args.speed if profile is None else res.v_mps[0]
     x_true, x_tag, v_tag = odo.tag(res.s_m[0], v_true, X_START_M, 1)
@@ -233,6 +279,7 @@ def run(args) -> int:
         mu=res.mu[0],
         d_m=res.d_m[0],
         slides=tuple(slides),
+        sensors=args.sensors,
     )
     track_out = args.track_out or args.out.with_suffix(".track.npz")
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -248,6 +295,7 @@ def run(args) -> int:
         "seed": str(args.seed),
         "noise_std": str(args.noise),
         "noise_seed": str(args.noise_seed),
+        "sensors": args.sensors,
         "odometry_offset_m": str(args.odometry_offset),
         "odometry_scale_error": str(args.odometry_scale),
         "conicity": str(args.conicity),

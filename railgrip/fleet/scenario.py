@@ -7,6 +7,8 @@ Format (every length in metres, every time in seconds of scenario time)::
     duration_s = 240
     seed = 1                  # default seed for route irregularity and sensor noise
     rate_hz = 100             # sensor rate (default 100)
+    sensors = "ideal"         # optional, default ideal: every train's sensor set where its
+                              # [[train]] table does not say (railgrip/sensorsets.py)
 
     [[route]]
     id = "north"
@@ -46,8 +48,8 @@ Format (every length in metres, every time in seconds of scenario time)::
     odometry_scale_error = 0.002   # optional, default 0
     noise_std = 1e-5          # optional, default 1e-5: displacement/yaw channels [m, rad],
                               # rates ten times that (SensorNoise.realistic)
-    sensors = "ideal"         # optional, default ideal: the train's sensor set
-                              # (railgrip/sensorsets.py); "inertial": MEMS parts of the
+    sensors = "ideal"         # optional, default the scenario's sensors: the train's sensor
+                              # set (railgrip/sensorsets.py); "inertial": MEMS parts of the
                               # ADIS16470's figures (noise_std does not apply)
 
     [[train]]                 # a timetable: no speed_mps, the route's line speeds
@@ -360,6 +362,8 @@ def loads(text: str, path: Path | None = None) -> Scenario:
     rate = top.get(
         "rate_hz", float, 100.0, lambda v: lo_hz <= v <= hi_hz, f"must be {lo_hz:g}..{hi_hz:g}"
     )
+    sets = f"one of {', '.join(SENSOR_SETS)}"
+    fleet_sensors = top.get("sensors", str, "ideal", lambda v: v in SENSOR_SETS, sets)
 
     routes = []
     for i, rt in enumerate(top.get("route", list, [])):
@@ -470,9 +474,7 @@ def loads(text: str, path: Path | None = None) -> Scenario:
         off = t.get("odometry_offset_m", float, 0.0, lambda v: abs(v) <= 200, "|offset| <= 200")
         sc = t.get("odometry_scale_error", float, 0.0, lambda v: abs(v) < 0.05, "|scale| < 5 %")
         noise = t.get("noise_std", float, DEFAULT_NOISE_STD, lambda v: v >= 0, "must be >= 0")
-        sensors = t.get(
-            "sensors", str, "ideal", lambda v: v in SENSOR_SETS, f"one of {', '.join(SENSOR_SETS)}"
-        )
+        sensors = t.get("sensors", str, fleet_sensors, lambda v: v in SENSOR_SETS, sets)
         t.done()
         if any(x.id == tid for x in trains):
             raise ConfigError(f"{t.where}: duplicate train id {tid!r}")

@@ -79,3 +79,13 @@ def test_a_stream_in_chunks_equals_it_in_one_piece():
 def test_an_unknown_sensor_set_is_refused():
     with pytest.raises(ConfigError, match="sensors"):
         loads(BASE + 'sensors = "lidar"\n')
+
+
+def test_the_scenario_gives_every_train_its_set_unless_the_train_says():
+    sc = loads('sensors = "inertial"\n' + BASE + SECOND + 'sensors = "ideal"\n')
+    assert [(t.id, t.sensors) for t in sc.trains] == [("a", "inertial"), ("b", "ideal")]
+    assert [t.sensors for t in loads(BASE + SECOND).trains] == ["ideal", "ideal"]
+    with pytest.raises(ConfigError, match=r"<scenario>\.sensors = 'lidar': one of ideal, inert"):
+        loads('sensors = "lidar"\n' + BASE)
+    with pytest.raises(ConfigError, match=r"\.sensors: expected str, got 1"):
+        loads("sensors = 1\n" + BASE)

@@ -204,3 +204,43 @@ def test_a_train_changing_set_gets_a_fresh_estimator(step_estimates):
     late = [a for a in answers if a.t_ns > step_estimates[half].t0_ns]
     assert late and all(a.adhesion_class == UNKNOWN for a in late)
     assert stage.counts[adhesion.NO_CALIBRATION] == sum(a.estimating for a in late)
+
+
+def _recorded(path: Path):
+    sensors, truth = [], []
+    with RecordingReader(path) as r:
+        meta = r.metadata()
+        for topic, _, m in r.messages():
+            (sensors if topic.endswith("/sensors") else truth).append(m)
+    return meta, sensors, truth
+
+
+def test_simulate_writes_the_inertial_sets_frames(tmp_path, capsys):
+    from railgrip.cli import main
+
+    common = ["--level", "vlow", "--duration", "8", "--noise-seed", "5"]
+    assert (
+        main(["simulate", *common, "--sensors", "inertial", "--out", str(tmp_path / "i.mcap")]) == 0
+    )
+    assert main(["simulate", *common, "--out", str(tmp_path / "d.mcap")]) == 0
+    meta, frames, truth = _recorded(tmp_path / "i.mcap")
+    _, _, truth_d = _recorded(tmp_path / "d.mcap")
+    assert meta["sensors"] == "inertial"
+    assert all(f.sensors == "inertial" and f.y.shape == (f.n, 8) for f in frames)
+    # the run at the parts' 500 Hz takes the same 2 ms RK4 steps as at 100 Hz: its truth at
+    # every fifth sample is the 100 Hz run's
+    for name in ("force_y_N", "moment_z_Nm", "chainage_true_m"):
+        a = np.concatenate([getattr(t, name) for t in truth])
+        b = np.concatenate([getattr(t, name) for t in truth_d])
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9 * np.abs(b).max())
+    # and the inertial filter estimates the yaw moment from those frames
+    stage, x = creep.CreepStage(), []
+    for f in frames:
+        stage, est = creep.step(stage, f)
+        assert est.sensors == "inertial"
+        x.append(est.x)
+    m_est = np.concatenate(x)[300:, 16]
+    m_true = np.concatenate([t.moment_z_Nm for t in truth])[300:, 0]
+    r2 = 1.0 - np.var(m_est - m_true) / np.var(m_true)
+    print(f"inertial M_FF R^2 {r2:.3f}")
+    assert r2 > 0.8
