@@ -22,6 +22,7 @@ the default of both). ``tests/e2e/test_fleet.py`` checks that the two pictures a
 
 from __future__ import annotations
 
+import collections
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -50,6 +51,10 @@ class OfflineRun:
     outputs: list[NetworkSegment | Alert] = field(default_factory=list)
     #: adhesion estimates folded into the picture
     observations: int = 0
+    #: the adhesion estimates by class
+    classes: collections.Counter = field(default_factory=collections.Counter)
+    #: the lsq stage's event counts (gaps_marked, no_calibration, ...)
+    lsq: collections.Counter = field(default_factory=collections.Counter)
 
 
 def offline_run(
@@ -68,7 +73,7 @@ def offline_run(
     fusion = picture.PictureStage.of(
         {r.id: r.length_m for r in sc.routes}, segment_m, fleet=sc.fleet
     )
-    run = OfflineRun(fusion.picture)
+    run = OfflineRun(fusion.picture, lsq=lsq.counts)
     seqs: dict[str, int] = {}  # the next sensor frame's seq of each train
     for chunk in simulate_fleet(sc, tracks, chunk_s=chunk_s, progress=progress):
         answers = []
@@ -101,6 +106,7 @@ def offline_run(
         answers.sort(key=lambda a: (a[0], a[1]))
         for _, _, _, r in answers:
             run.observations += 1
+            run.classes[r.adhesion_class] += 1
             fusion, out = picture.step(fusion, r, wall_ns())
             run.outputs += out
     return run

@@ -416,8 +416,23 @@ def _run_offline(sc, work: Path, log) -> tuple[list[dict], dict]:
     finally:
         history.close()
     segments = [to_jsonable(s) for s in run.picture.segments()]
-    log(f"offline chain: {run.observations} adhesion estimates, {len(run.outputs)} outputs")
-    return segments, {"offline": {"observations": run.observations, **run.picture.stats}}
+    by_class = ", ".join(f"{n} {c}" for c, n in sorted(run.classes.items()))
+    log(
+        f"offline chain: {run.observations} adhesion estimates ({by_class or 'none'}), "
+        f"{len(run.outputs)} outputs"
+    )
+    if run.lsq.get("no_calibration"):
+        log(
+            f"offline chain: {run.lsq['no_calibration']} estimates unknown for want of a "
+            "calibration of their trains' sensor set (no_calibration)"
+        )
+    offline = {
+        "observations": run.observations,
+        "classes": dict(run.classes),
+        "lsq": dict(run.lsq),
+        **run.picture.stats,
+    }
+    return segments, {"offline": offline}
 
 
 # --------------------------------------------------------------------------------------

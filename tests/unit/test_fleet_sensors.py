@@ -89,3 +89,14 @@ def test_the_scenario_gives_every_train_its_set_unless_the_train_says():
         loads('sensors = "lidar"\n' + BASE)
     with pytest.raises(ConfigError, match=r"\.sensors: expected str, got 1"):
         loads("sensors = 1\n" + BASE)
+
+
+def test_a_fleet_of_inertial_trains_runs_the_offline_chain_and_says_unknown():
+    from railgrip.fleet.offline import offline_run
+
+    sc = loads('sensors = "inertial"\n' + BASE.replace("duration_s = 12", "duration_s = 7"))
+    run = offline_run(sc)
+    assert run.observations > 0 and set(run.classes) == {"unknown"}
+    # every estimating window is unknown for want of the set's calibration, counted
+    assert 0 < run.lsq["no_calibration"] <= run.observations
+    assert not [s for s in run.picture.segments() if s.adhesion_class != "unknown"]
