@@ -380,10 +380,11 @@ class AdhesionEstimator:
         ):
             self._fine.restore(saved["fine"])
         self._tracker = None
-        route = frame.route
+        route, track = frame.route, self.track
 
-        def d_of_x(x, route=route):
-            return self.track(route, np.asarray(x, dtype=float))
+        def d_of_x(x, route=route):  # holds the lookup, not self: no reference cycle, so an
+            # evicted train's estimator is freed at once (not at the next full collection)
+            return track(route, np.asarray(x, dtype=float))
 
         self._d_of_x = d_of_x
         if self.track is not None and c.sync:

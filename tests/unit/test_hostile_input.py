@@ -308,6 +308,34 @@ def test_streams_are_evicted_least_recent_first_and_when_idle():
     assert e.snapshot().extra["streams"] == 1
 
 
+def test_an_evicted_train_estimator_is_freed_at_once_not_by_the_cycle_collector():
+    """lsq's state stays at its bound only if an evicted train's estimator is freed when it is
+    dropped: one held in a reference cycle waits for a full collection (over the pipeline
+    lsq grew by 210 MB where its 1000 trains hold 127 MB)."""
+    import gc
+    import weakref
+
+    from railgrip.estimation import chain
+    from railgrip.physics.track import Track, TrackSet
+    from railgrip.stages import adhesion, creep
+
+    d = np.random.default_rng(0).normal(0.0, 1.5e-3, 8001)  # Table 3 full-scale std
+    lookup = TrackSet([Track(route="r", x0_m=-1000.0, dx_m=0.25, d_m=d, meta={})])
+    stage = adhesion.AdhesionStage.of(chain.load_classifier("with_track"), lookup)
+    rng = np.random.default_rng(1)
+    est = creep.step(creep.CreepStage(), sensor(y=rng.normal(0.0, 1e-3, (10, 14))))[1]
+    gc.collect()
+    gc.disable()
+    try:
+        adhesion.step(stage, est)
+        estimator = weakref.ref(stage.trains[("f", "T1")].estimator)
+        assert estimator()._d_of_x is not None  # started: the closure over the track exists
+        stage.forget("f", "T1")
+        assert estimator() is None
+    finally:
+        gc.enable()
+
+
 # -- a batch keeps its good frames ----------------------------------------------------------
 
 
