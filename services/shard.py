@@ -44,7 +44,12 @@ No train is served by two workers at once:
 - two workers starting together: each declares its token before it reads the tokens alive
   (a liveliness get through the router after its own declaration), so at least one of them
   sees the other and waits for its acknowledgement;
-- a second process with the same index waits (not ready) until the first is gone.
+- a second process with the same index waits (not ready) until the first is gone;
+- a worker whose session loses its router (it sees every other worker's token go) serves
+  nothing from then on; once its session is back it reads the tokens alive again (as at its
+  start) and joins, acknowledged afresh: the others took its trains meanwhile. It waits (at
+  most :data:`REJOIN_WAIT_S`) until the workers it saw just before are back in its view: a
+  router that restarted in a mesh may not have their tokens yet.
 
 What is moved is counted (``extra["trains_taken"]``, ``extra["trains_released"]``) and logged
 with the time from the membership change to the hand-over done on the worker thread.
@@ -80,6 +85,14 @@ _MAX_TRAINS = 100_000
 #: the longest a starting worker waits for the others' acknowledgement before it lets its
 #: service start anyway (it serves nothing until acknowledged) [s]
 READY_WAIT_S = 20.0
+#: how often [s] a worker checks that its session still has a router (besides each token
+#: change)
+ISOLATION_CHECK_S = 0.5
+#: a worker back from an isolation waits up to this long [s] for the workers it saw in the
+#: LINGER_S before it (ASSUMPTION: a router that restarted in a mesh has learnt the others'
+#: tokens by then), serving nothing meanwhile, before it trusts a smaller set
+REJOIN_WAIT_S = 5.0
+LINGER_S = 3.0
 _STOP = object()
 
 #: ``handover(state, mine) -> state``: on the worker thread, after the view changed;
@@ -269,6 +282,10 @@ class ShardMember:
         self._target = none  # the latest view computed from the tokens
         self._pending = 0  # views handed to the worker thread and not applied yet
         self._seeded = False
+        self._reseed = False  # isolated since the last reading of the tokens alive
+        self._left_at: dict[str, float] = {}  # member incarnation -> when its token went
+        self._awaited: set[str] = set()  # those to wait for after an isolation
+        self._await_until: float | None = None
         self._gone: set[str] = set()
         self._changed_at = time.monotonic()
         self.trains: dict[str, set[str]] = {}  # train -> keys seen (for the hand-over)
@@ -311,6 +328,10 @@ class ShardMember:
     def _on_token(self, key: str, alive: bool) -> None:
         self._events.put(("token", key, alive, time.monotonic()))
 
+    def _isolated(self) -> bool:
+        connected = getattr(self.bus, "connected", None)
+        return connected is not None and not connected()
+
     # -- the worker thread -------------------------------------------------------------
 
     def check(self, key: str) -> None:
@@ -346,13 +367,14 @@ class ShardMember:
             if released:
                 engine.count("trains_released", len(released))
             self.log.info(
-                "shard %s: workers %s alive%s: took %d train(s), released %d, %.0f ms after "
-                "the change",
+                "shard %s: workers %s alive%s: took %d train(s), released %d (of %d seen), "
+                "%.0f ms after the change",
                 self.me,
                 sorted(view.live),
                 "" if view.ready else " (not acknowledged yet)",
                 len(taken),
                 len(released),
+                len(known),
                 (time.monotonic() - changed_at) * 1e3,
             )
         finally:
@@ -362,7 +384,10 @@ class ShardMember:
 
     def _run(self) -> None:
         while True:
-            ev = self._events.get()
+            try:
+                ev = self._events.get(timeout=ISOLATION_CHECK_S)
+            except queue.Empty:
+                ev = ("check",)  # the router may have gone without a token event
             if ev is _STOP:
                 return
             try:
@@ -372,13 +397,16 @@ class ShardMember:
 
     def _handle(self, ev: tuple) -> None:
         kind = ev[0]
-        if kind == "token":
+        if kind in ("token", "seed"):
             _, key, alive, at = ev
-            if alive and key in self._gone:
-                return  # a seeded token that has gone since
-            if not alive:
+            if kind == "seed" and key in self._gone:
+                return  # read alive at the start, gone since
+            if not alive and not self._seeded:
                 self._gone.add(key)
+            before = self.members.others()
             self.members.update(key, alive)
+            for n in before - self.members.others():
+                self._left_at[n] = at
             self._changed_at = at
         elif kind == "seeded":
             self._seeded = True
@@ -395,12 +423,38 @@ class ShardMember:
                 self.me,
                 self.me,
             )
-        ready = self._target.ready or (self._seeded and not m.twin() and m.acknowledged())
+        isolated = self._isolated()
+        now = time.monotonic()
+        if isolated:
+            if not self._reseed:  # the workers seen lately, to wait for when back
+                lately = now - LINGER_S
+                self._awaited = m.others() | {n for n, t in self._left_at.items() if t >= lately}
+                self._await_until = None
+                if self._target.ready:
+                    self.log.warning(
+                        "shard %s: no router; serving nothing until every live worker has "
+                        "acknowledged this one again",
+                        self.me,
+                    )
+            self._seeded, self._reseed = False, True
+        elif self._reseed:  # back: read the tokens alive again, as at the start
+            self._reseed = False
+            self._await_until = now + REJOIN_WAIT_S
+            self._seed()
+        if self._await_until is not None and (
+            now >= self._await_until or self._awaited <= m.others()
+        ):
+            self._await_until = None  # every worker seen before is back, or long enough
+        awaiting = self._await_until is not None
+        ready = not isolated and (
+            self._target.ready
+            or (self._seeded and not awaiting and not m.twin() and m.acknowledged())
+        )
         target = View(m.live(), ready)
         if target != self._target:
             held = self._target.ready  # the worker thread holds (or will hold) trains
             self._target = target
-            if held or target.ready:
+            if held or target.ready or self._pending:  # keep the views in order
                 self._pending += 1
                 at = self._changed_at
                 if not self.svc.call_in_order(lambda: self._apply(target, at)):
@@ -427,10 +481,7 @@ class ShardMember:
         self._thread.start()
         self._watch = bus.watch_tokens(f"{self.prefix}/**", self._on_token)
         self._token = bus.token(f"{self.prefix}/member/{self.me}/{self.nonce}")
-        now = time.monotonic()
-        for key in bus.alive(f"{self.prefix}/**"):  # after our own declaration
-            self._events.put(("token", key, True, now))
-        self._events.put(("seeded",))
+        self._seed()
         if not self._ready.wait(READY_WAIT_S):
             self.log.warning(
                 "shard %s: not acknowledged by every live worker after %.0f s; starting, "
@@ -438,6 +489,16 @@ class ShardMember:
                 self.me,
                 READY_WAIT_S,
             )
+
+    def _seed(self) -> None:
+        """Read the tokens alive (after this worker's own token is declared: a get through
+        the router) and queue them, then ``seeded``; a token seen going before they are
+        handled is not taken as alive."""
+        self._gone = set()
+        now = time.monotonic()
+        for key in self.bus.alive(f"{self.prefix}/**"):
+            self._events.put(("seed", key, True, now))
+        self._events.put(("seeded",))
 
     def stop(self) -> None:
         """Leave (after the service saved its state): the survivors take the trains."""

@@ -268,6 +268,8 @@ class FakeBus:
         self.qables: list[tuple[str, Callable]] = []
         self.tokens: list[str] = []
         self.watchers: list[tuple[str, Callable]] = []
+        #: what ``connected()`` says (a test takes the router away by setting it False)
+        self.up = True
         self._lock = threading.Lock()
 
     def put(self, key: str, payload: bytes, *, block: bool = True) -> None:
@@ -289,6 +291,9 @@ class FakeBus:
         self.tokens.append(key)
         self._tell(key, True)
         return _TokenHandle(self, key)
+
+    def connected(self) -> bool:
+        return self.up
 
     def watch_tokens(self, key_expr: str, on_change: Callable) -> _Handle:
         """``on_change(key, alive)`` for the tokens alive now, then for every change."""

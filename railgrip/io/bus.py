@@ -497,6 +497,11 @@ class Bus:
         else:
             pub.put(payload)
 
+    def connected(self) -> bool:
+        """Whether the session reaches the others: a client session has a router (a peer or
+        router session always does)."""
+        return not self.client or bool(self.session.info.routers_zid())
+
     def subscribe(self, key_expr: str, on_sample: Callable[[str, bytes], Any]) -> Any:
         """Call ``on_sample(key, payload)`` for every PUT on ``key_expr``; returns a handle
         with ``undeclare()``. DELETE samples are ignored (railgrip never deletes)."""

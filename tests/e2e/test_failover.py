@@ -16,6 +16,11 @@ window starts after the previous run's last window ended (two owners at once wou
 interleave their runs). At the end the very-low stretch is in the picture. The times from
 the kill to the take-over and to the survivor's first estimate are printed (measured, not
 asserted).
+
+The same over two routers in a mesh, worker 1 alone on the second: that router is killed
+(worker 1 lives on, cut off: it serves nothing and says so), worker 0 takes the train with
+worker 1's state; the router is started again on its port, worker 1's session reconnects,
+reads the tokens alive again and takes the train back once worker 0 has released it.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from railgrip.services.shard import owner
 from railgrip.io import keys as K
 from railgrip.io.codec import decode
 from railgrip.records import AdhesionEstimate, ServiceStats
-from tests.conftest import REPO, STARTUP_S, wait_alive, wait_until
+from tests.conftest import REPO, STARTUP_S, free_port, wait_alive, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -49,14 +54,24 @@ VLOW_FROM_M, VLOW_TO_M = 400.0, 550.0
 RATE = 3.0
 
 
-def stats(bus, name: str, instance: str) -> ServiceStats | None:
-    replies = bus.get(K.stats_key(FLEET, name, instance), 2.0)
+def stats(bus, name: str, instance: str, fleet: str = FLEET) -> ServiceStats | None:
+    replies = bus.get(K.stats_key(fleet, name, instance), 2.0)
     return decode(replies[0][1], ServiceStats) if replies else None
 
 
 def plausible(offset_m: float | None) -> bool:
     """Whether a window's synchronisation offset [m] is the recording's (1 m of slack)."""
     return offset_m is not None and OFFSET_M - 1.0 < offset_m < OFFSET_M + SCALE * END_M + 1.0
+
+
+def synced(path) -> bool:
+    """Whether the state file ``path`` has the train synchronised."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    rows = [r for r in doc["trains"] if r["train"] == TRAIN]
+    return bool(rows) and plausible(rows[0]["sync"]["fine"]["a"])
 
 
 def runs(estimates: list[AdhesionEstimate]) -> list[list[AdhesionEstimate]]:
@@ -136,15 +151,7 @@ def test_a_killed_workers_train_moves_to_the_survivor_with_its_state_and_back(
     watch = [replay, procs["kbf"], procs["lsq-0"], procs["aggregator"]]
 
     # worker 1 serves the train and has written its synchronisation
-    def synced_in_file():
-        try:
-            doc = json.loads((sync_dir / "1.json").read_text())
-        except (OSError, ValueError):
-            return None
-        rows = [r for r in doc["trains"] if r["train"] == TRAIN]
-        return rows and plausible(rows[0]["sync"]["fine"]["a"])
-
-    wait_until(synced_in_file, STARTUP_S, "worker 1's state file with the train", watch=watch)
+    wait_until(lambda: synced(sync_dir / "1.json"), STARTUP_S, "worker 1's state", watch=watch)
     wait_until(lambda: since(0.0), 30, "worker 1's estimates", watch=watch)
 
     # kill -9 the owner
@@ -215,7 +222,9 @@ def test_a_killed_workers_train_moves_to_the_survivor_with_its_state_and_back(
     for name in ("lsq-0", "lsq-1"):
         s = stats(bus, "lsq", name)
         assert set(s.rejected) <= {"shard_moved"}, s.rejected
-    took = re.findall(r"took 1 train\(s\), released 0, (\d+) ms after", procs["lsq-0"].stderr)
+    took = re.findall(
+        r"took 1 train\(s\), released 0 \(of \d+ seen\), (\d+) ms after", procs["lsq-0"].stderr
+    )
     print(
         f"\nlsq failover: survivor's hand-over {took} ms after the token went; "
         f"kill -> member token gone {gone[0] - t_kill:.3f} s, -> survivor's "
@@ -225,3 +234,88 @@ def test_a_killed_workers_train_moves_to_the_survivor_with_its_state_and_back(
     )
     sub.undeclare()
     watcher.undeclare()
+
+
+def test_a_worker_whose_router_dies_lets_its_train_go_and_takes_it_back_when_it_returns(
+    zenoh_router, bus, spawn, tmp_path
+):
+    # two routers in a mesh: worker 1 alone on the second, everything else on the first
+    assert owner(TRAIN, [0, 1]) == 1
+    fleet = FLEET + "-mesh"
+    second = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--fleet", fleet]
+    tracks = ["--tracks", str(TRACK)]
+
+    def router(tag: str):
+        p = spawn("-m", "railgrip.cli", "router", "--listen", second, "--connect", zenoh_router,
+                  tag=tag)  # fmt: skip
+        p.wait_output("router listening on", timeout_s=STARTUP_S)
+        return p
+
+    def lsq(i: int, endpoint: str):
+        return spawn.railgrip(
+            "lsq", endpoint, *common, "--instance", f"lsq-{i}", "--shard", f"{i}/2",
+            "--state-dir", str(tmp_path / "sync"), "--state-interval", "0.5", *tracks,
+            tag=f"lsq{i}",
+        )  # fmt: skip
+
+    got: list[tuple[float, AdhesionEstimate]] = []
+    lock = threading.Lock()
+
+    def on_estimate(_key: str, payload: bytes) -> None:
+        with lock:
+            got.append((time.monotonic(), decode(payload, AdhesionEstimate)))
+
+    def first_run_after(t: float) -> list[AdhesionEstimate]:
+        with lock:
+            return [e for u, e in got if u > t and e.seq == 0]
+
+    sub = bus.subscribe(K.adhesion_key(fleet, TRAIN), on_estimate)
+    r2 = router("router2")
+    procs = {
+        "kbf": spawn.railgrip("kbf", zenoh_router, *common, "--instance", "kbf", tag="kbf"),
+        "lsq-0": lsq(0, zenoh_router),
+        "lsq-1": lsq(1, second),
+        "agg": spawn.railgrip(
+            "aggregator", zenoh_router, *common, "--instance", "agg", *tracks, tag="agg"
+        ),
+    }
+    for inst, proc in procs.items():
+        name = {"agg": "aggregator"}.get(inst, inst.split("-")[0])
+        wait_alive(bus, K.liveliness_key(fleet, name, inst), proc)
+    replay = spawn.railgrip(
+        "replay", zenoh_router, str(STEP), "--loop", "--rate", str(RATE), *common, tag="replay"
+    )
+    watch = [replay, *procs.values()]
+
+    def counted(name: str) -> object:
+        s = stats(bus, "lsq", "lsq-0", fleet)
+        return s is not None and s.extra.get(name, 0) >= 1 and s
+
+    wait_until(lambda: first_run_after(0.0), STARTUP_S, "worker 1's estimates", watch=watch)
+    wait_until(lambda: synced(tmp_path / "sync" / "1.json"), 60, "worker 1's state", watch=watch)
+    r2.popen.kill()  # worker 1's router
+    t_kill = time.monotonic()
+    wait_until(lambda: counted("trains_taken"), 10, "worker 0 takes the train", watch=watch)
+    t_taken = time.monotonic()
+    procs["lsq-1"].wait_output("no router", timeout_s=10, stream="stderr")
+    first = wait_until(lambda: first_run_after(t_kill), 30, "worker 0's estimates")[0]
+    assert plausible(first.features["sync_offset_m"]), first.features  # worker 1's state
+    r2 = router("router2b")  # back on the same port: worker 1's session reconnects
+    t_back = time.monotonic()
+    s0 = wait_until(lambda: counted("trains_released"), 30, "worker 0 lets go", watch=watch)
+    again = wait_until(lambda: first_run_after(t_back), 30, "worker 1's estimates again")[0]
+    assert plausible(again.features["sync_offset_m"]), again.features
+    assert s0.extra["trains_taken"] == s0.extra["trains_released"] == 1
+    replay.stop(signal.SIGINT)
+
+    with lock:
+        estimates = [e for _, e in got]
+    tenures = runs(estimates)
+    assert len(tenures) >= 3  # worker 1, worker 0, worker 1 again
+    for run in tenures:
+        assert [e.seq for e in run] == list(range(len(run)))
+    for prev, nxt in zip(tenures, tenures[1:], strict=False):
+        assert nxt[0].t_ns - nxt[0].window_s * 1e9 >= prev[-1].t_ns - 1e7, (prev[-1], nxt[0])
+    print(f"\nrouter loss: worker 0 took the train {t_taken - t_kill:.2f} s after the kill")
+    sub.undeclare()

@@ -331,3 +331,104 @@ def test_workers_without_shards_share_the_trains_by_the_rule():
     with pytest.raises(ConfigError, match="--shard"):  # a service without shards says so
         launch.check_service_args(agg)
     assert sensors_key("f", "*") in shard.train_inputs(sensors_key, "f", ["*"], shard.Shard(0, 1))
+
+
+class Side:
+    """One worker's view of a shared FakeBus, with its own router (``up``) and tokens its
+    router does not know yet (``hidden``, left out of ``alive``)."""
+
+    def __init__(self, bus: FakeBus):
+        self._bus, self.up, self.hidden = bus, True, set()
+
+    def __getattr__(self, name):
+        return getattr(self._bus, name)
+
+    def connected(self) -> bool:
+        return self.up
+
+    def alive(self, key_expr: str, timeout_s: float = 2.0) -> list[str]:
+        return [k for k in self._bus.alive(key_expr, timeout_s) if k not in self.hidden]
+
+
+def test_a_worker_cut_from_its_router_serves_nothing_and_joins_again_when_back():
+    bus = FakeBus()
+    s0, s1 = Side(bus), Side(bus)
+    gate = threading.Event()
+    gate.set()
+
+    def gated(state, payload):
+        gate.wait()
+        return state, [(adhesion_key("f", payload.decode()), b"0")]
+
+    w0, w1 = echo_worker(0, 2, step=gated).start(s0), echo_worker(1, 2).start(s1)
+    trains = TRAINS[:30]
+    of1 = [t for t in trains if shard.owner(t, 2) == 1]
+    m0 = f"{w0.shard.prefix}/member/0/{w0.shard.nonce}"
+    m1 = f"{w1.shard.prefix}/member/1/{w1.shard.nonce}"
+
+    def feed():
+        for t in trains:
+            bus.deliver(creep_key("f", t), t.encode())
+
+    try:
+        feed()
+        # worker 1's router goes: each sees the other's token go
+        s1.up = False
+        w1.shard._on_token(m0, False)
+        w0.shard._on_token(m1, False)
+        wait_until(lambda: w0.engine.extra["trains_taken"] == len(of1), 10, "0 takes 1's")
+        wait_until(lambda: w1.engine.extra["trains_released"] == len(of1), 10, "1 lets go")
+        feed()  # (a worker without a router gets nothing; this one would not serve it)
+        wait_until(drained(w0), 10, "drained")
+        # the router is back; worker 0, busy, has not released worker 1's trains yet
+        gate.clear()
+        bus.deliver(creep_key("f", trains[0]), trains[0].encode())
+        s1.up = True
+        w0.shard._on_token(m1, True)
+        # worker 1 is told nothing: it reads the tokens alive itself once it has a router
+        wait_until(lambda: w1.shard._seeded, 10, "worker 1 read the tokens alive again")
+        assert w1.shard.members.live() == {0, 1}
+        assert not w1.shard._target.ready  # no acknowledgement from worker 0 yet
+        gate.set()
+        wait_until(lambda: w1.shard._target.ready, 10, "worker 1 acknowledged again")
+        assert w0.engine.extra["trains_released"] == len(of1)
+        wait_until(lambda: w1.engine.extra["trains_taken"] == len(of1), 10, "1 takes back")
+        feed()
+        for w in (w0, w1):
+            wait_until(drained(w), 10, "drained")
+        for t in trains:
+            want = ["1", "0", "1"] if t in of1 else ["0", "0", "0"]
+            if t == trains[0]:
+                want.insert(2, "0")
+            assert served_by(bus, t) == want, t
+    finally:
+        gate.set()
+        for w in (w0, w1):
+            w.stop(abort=True)
+
+
+def test_a_worker_back_from_an_isolation_waits_for_the_workers_it_saw_before():
+    # its router restarted and has not learnt worker 0's token yet: worker 1 does not take
+    # that for worker 0's death
+    bus = FakeBus()
+    s0, s1 = Side(bus), Side(bus)
+    w0, w1 = echo_worker(0, 2).start(s0), echo_worker(1, 2).start(s1)
+    m0 = f"{w0.shard.prefix}/member/0/{w0.shard.nonce}"
+    m1 = f"{w1.shard.prefix}/member/1/{w1.shard.nonce}"
+    try:
+        s1.up = False
+        w1.shard._on_token(m0, False)
+        w0.shard._on_token(m1, False)
+        wait_until(lambda: not w1.shard._target.ready, 10, "worker 1 isolated")
+        s1.hidden = {k for k in bus.tokens if w0.shard.nonce in k.split("/")[-2:]}
+        s1.up = True
+        wait_until(lambda: w1.shard._seeded, 10, "worker 1 read the tokens alive again")
+        assert w1.shard.members.live() == {1}  # alone, as far as its router knows
+        assert not w1.shard._target.ready  # but it waits for worker 0
+        w0.shard._on_token(m1, True)
+        w1.shard._on_token(m0, True)  # worker 0's token reaches worker 1's router
+        wait_until(lambda: w1.shard._target.ready, 10, "worker 1 acknowledged again")
+        assert w1.shard._target.live == {0, 1}
+    finally:
+        for w in (w0, w1):
+            w.stop(abort=True)
