@@ -9,6 +9,7 @@ filter can observe, and how good y - d must be (docs/NOTES.md "Inertial sensors"
   yFF', F_FF; eq. 39: yFF - d, psiFF', M_FF), whole-run and band-passed, with the MEMS parts
   and with exact channels; beside them the band-passed double integral of the axle-box
   accelerometers.
+- :func:`pseudo_sweep`: the same with the filter's yFF pseudo-measurement loosened.
 - :func:`eq39_table`: f11 of eq. 39 per 5 s window with y - d from the truth, the filter and
   the accelerometers, and with the truth plus a fraction of the accelerometers' error.
 
@@ -193,6 +194,37 @@ def state_table(seed: int = 31, levels=("dry", "vlow")) -> dict:
     return out
 
 
+def pseudo_sweep(seed: int = 31, levels=("dry", "vlow"), stds=(3e-3, 3e-2, 1e-1, 1.0)) -> dict:
+    """R^2 [%] of yFF (whole run after 5 s and band-passed), yFF - d (band-passed), yFF' and
+    M_FF with the tuned design's yFF pseudo-measurement at each std [m], full scale."""
+    import dataclasses
+
+    mems = MemsSensors()
+    runs = _runs(levels, seed)
+    data = []
+    for k, r in enumerate(runs):
+        Y = mems.measure(channel_truth(r.result, INERTIAL), RATE_HZ, np.random.default_rng(4500))
+        data.append((levels[k], r.result, Y))
+    out = {}
+    for std in stds:
+        f = dataclasses.replace(OPERATIONAL, pseudo_std_m=std).build(mems)
+        row = {}
+        for lv, res, Y in data:
+            X = kbf.estimate(f, Y)[0]
+            o, d, M = res.outputs[0, ::5], res.d_m[0, ::5, 0], res.moment_z_Nm[0, ::5, 0]
+            k = slice(500, None)
+            xb, yb, db = _bp(X[:, 0]), _bp(o[:, 0]), _bp(d)
+            row[lv] = {
+                "yFF": round(_r2(X[k, 0], o[k, 0]), 1),
+                "yFF band": round(_r2(xb[k], yb[k]), 1),
+                "yFF - d band": round(_r2(xb[k] - db[k], yb[k] - db[k]), 1),
+                "yFF'": round(_r2(X[k, 1], o[k, 1]), 1),
+                "M_FF": round(_r2(X[k, 16], M[k]), 1),
+            }
+        out[f"{std:g}"] = row
+    return out
+
+
 def _f11(yd, psid, M, V: float) -> list[float]:
     """f11 [N] of eq. 39-43 per 5 s window from 15 s, every 1 s (mean of f11a and f11b)."""
     cp, l = DEFAULT_SETUP.contact, DEFAULT_SETUP.vehicle.l
@@ -260,6 +292,7 @@ def main(argv: list[str] | None = None) -> int:
         "band_hz": list(BAND_HZ),
         "observability": observability(),
         "states_seed31_full": state_table(),
+        "pseudo_std_m_seed31_full": pseudo_sweep(),
         "eq39_seeds51_52_full_20mps": eq39_table(),
     }
     with open(argv[0], "w", encoding="utf-8") as fh:
