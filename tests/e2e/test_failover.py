@@ -17,10 +17,13 @@ interleave their runs). At the end the very-low stretch is in the picture. The t
 the kill to the take-over and to the survivor's first estimate are printed (measured, not
 asserted).
 
-The same over two routers in a mesh, worker 1 alone on the second: that router is killed
-(worker 1 lives on, cut off: it serves nothing and says so), worker 0 takes the train with
-worker 1's state; the router is started again on its port, worker 1's session reconnects,
-reads the tokens alive again and takes the train back once worker 0 has released it.
+Three routers in a mesh (A, B, C), the services and two trains spread over them: router C,
+with worker 1 and the replay of a second train (ref-vlow), is killed. Worker 1 lives on, cut
+off: it serves nothing and says so; ref-step reaches router B, so its estimates carry on from
+worker 0 with worker 1's state, and the picture keeps the very-low stretch; the ref-vlow
+frames put while C was gone are counted by their replay. C is started again on its port:
+worker 1's session reconnects, reads the tokens alive again and takes ref-step back once
+worker 0 has released it.
 """
 
 from __future__ import annotations
@@ -236,19 +239,20 @@ def test_a_killed_workers_train_moves_to_the_survivor_with_its_state_and_back(
     watcher.undeclare()
 
 
-def test_a_worker_whose_router_dies_lets_its_train_go_and_takes_it_back_when_it_returns(
+def test_three_routers_one_killed_the_trains_that_reach_another_carry_on(
     zenoh_router, bus, spawn, tmp_path
 ):
-    # two routers in a mesh: worker 1 alone on the second, everything else on the first
+    # routers A (the test's), B and C in a mesh; kbf and one replay on B, worker 1 (the owner
+    # of ref-step) and a replay of ref-vlow on C, worker 0, the aggregator and this test on A
     assert owner(TRAIN, [0, 1]) == 1
     fleet = FLEET + "-mesh"
-    second = f"tcp/127.0.0.1:{free_port()}"
+    b, c = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
     common = ["--fleet", fleet]
     tracks = ["--tracks", str(TRACK)]
 
-    def router(tag: str):
-        p = spawn("-m", "railgrip.cli", "router", "--listen", second, "--connect", zenoh_router,
-                  tag=tag)  # fmt: skip
+    def router(listen: str, *peers: str, tag: str):
+        links = [a for p in peers for a in ("--connect", p)]
+        p = spawn("-m", "railgrip.cli", "router", "--listen", listen, *links, tag=tag)
         p.wait_output("router listening on", timeout_s=STARTUP_S)
         return p
 
@@ -258,6 +262,11 @@ def test_a_worker_whose_router_dies_lets_its_train_go_and_takes_it_back_when_it_
             "--state-dir", str(tmp_path / "sync"), "--state-interval", "0.5", *tracks,
             tag=f"lsq{i}",
         )  # fmt: skip
+
+    def replay(name: str, endpoint: str):
+        rec = REPO / "recordings" / f"{name}_full.mcap"
+        return spawn.railgrip("replay", endpoint, str(rec), "--loop", "--rate", str(RATE),
+                              *common, tag=f"replay-{name}")  # fmt: skip
 
     got: list[tuple[float, AdhesionEstimate]] = []
     lock = threading.Lock()
@@ -271,11 +280,12 @@ def test_a_worker_whose_router_dies_lets_its_train_go_and_takes_it_back_when_it_
             return [e for u, e in got if u > t and e.seq == 0]
 
     sub = bus.subscribe(K.adhesion_key(fleet, TRAIN), on_estimate)
-    r2 = router("router2")
+    router(b, zenoh_router, tag="router-b")
+    rc = router(c, zenoh_router, b, tag="router-c")
     procs = {
-        "kbf": spawn.railgrip("kbf", zenoh_router, *common, "--instance", "kbf", tag="kbf"),
+        "kbf": spawn.railgrip("kbf", b, *common, "--instance", "kbf", tag="kbf"),
         "lsq-0": lsq(0, zenoh_router),
-        "lsq-1": lsq(1, second),
+        "lsq-1": lsq(1, c),
         "agg": spawn.railgrip(
             "aggregator", zenoh_router, *common, "--instance", "agg", *tracks, tag="agg"
         ),
@@ -283,10 +293,8 @@ def test_a_worker_whose_router_dies_lets_its_train_go_and_takes_it_back_when_it_
     for inst, proc in procs.items():
         name = {"agg": "aggregator"}.get(inst, inst.split("-")[0])
         wait_alive(bus, K.liveliness_key(fleet, name, inst), proc)
-    replay = spawn.railgrip(
-        "replay", zenoh_router, str(STEP), "--loop", "--rate", str(RATE), *common, tag="replay"
-    )
-    watch = [replay, *procs.values()]
+    step, vlow = replay("step", b), replay("vlow", c)
+    watch = [step, vlow, *procs.values()]
 
     def counted(name: str) -> object:
         s = stats(bus, "lsq", "lsq-0", fleet)
@@ -294,20 +302,33 @@ def test_a_worker_whose_router_dies_lets_its_train_go_and_takes_it_back_when_it_
 
     wait_until(lambda: first_run_after(0.0), STARTUP_S, "worker 1's estimates", watch=watch)
     wait_until(lambda: synced(tmp_path / "sync" / "1.json"), 60, "worker 1's state", watch=watch)
-    r2.popen.kill()  # worker 1's router
+    rc.popen.kill()  # router C: worker 1 and the ref-vlow train are cut off
     t_kill = time.monotonic()
-    wait_until(lambda: counted("trains_taken"), 10, "worker 0 takes the train", watch=watch)
+    wait_until(lambda: counted("trains_taken"), 10, "worker 0 takes ref-step", watch=watch)
     t_taken = time.monotonic()
     procs["lsq-1"].wait_output("no router", timeout_s=10, stream="stderr")
+    # ref-step reaches router B: its estimates carry on from worker 0, synchronised
     first = wait_until(lambda: first_run_after(t_kill), 30, "worker 0's estimates")[0]
-    assert plausible(first.features["sync_offset_m"]), first.features  # worker 1's state
-    r2 = router("router2b")  # back on the same port: worker 1's session reconnects
+    assert plausible(first.features["sync_offset_m"]), first.features
+    router(c, zenoh_router, b, tag="router-c2")  # C again, on its port
     t_back = time.monotonic()
     s0 = wait_until(lambda: counted("trains_released"), 30, "worker 0 lets go", watch=watch)
     again = wait_until(lambda: first_run_after(t_back), 30, "worker 1's estimates again")[0]
     assert plausible(again.features["sync_offset_m"]), again.features
     assert s0.extra["trains_taken"] == s0.extra["trains_released"] == 1
-    replay.stop(signal.SIGINT)
+
+    def stretch_vlow():
+        segs = [decode(p) for _, p in bus.get(f"railgrip/{fleet}/network/**", 5.0)]
+        core = [s for s in segs if s.from_m >= VLOW_FROM_M and s.to_m <= VLOW_TO_M]
+        return core and all(s.adhesion_class == "vlow" for s in core)
+
+    wait_until(stretch_vlow, 30, "the very-low stretch in the picture", watch=watch)
+    # what router C's loss cost is counted: the ref-vlow frames put while it was gone
+    assert step.stop(signal.SIGINT) == 128 + signal.SIGINT
+    assert vlow.stop(signal.SIGINT) == 128 + signal.SIGINT
+    lost = re.search(r"replay: (\d+) of (\d+) messages not delivered", vlow.stdout)
+    assert lost and int(lost.group(1)) > 0, vlow.stdout
+    assert "not delivered" not in step.stdout, step.stdout
 
     with lock:
         estimates = [e for _, e in got]
@@ -317,5 +338,8 @@ def test_a_worker_whose_router_dies_lets_its_train_go_and_takes_it_back_when_it_
         assert [e.seq for e in run] == list(range(len(run)))
     for prev, nxt in zip(tenures, tenures[1:], strict=False):
         assert nxt[0].t_ns - nxt[0].window_s * 1e9 >= prev[-1].t_ns - 1e7, (prev[-1], nxt[0])
-    print(f"\nrouter loss: worker 0 took the train {t_taken - t_kill:.2f} s after the kill")
+    print(
+        f"\nrouter C killed: worker 0 took ref-step {t_taken - t_kill:.2f} s after; "
+        f"ref-vlow lost {lost.group(1)} of {lost.group(2)} frames"
+    )
     sub.undeclare()
