@@ -515,3 +515,16 @@ def test_state_dir_needs_a_shard_and_is_made_in_an_existing_folder(tmp_path):
         lsq.build(args_for("--no-track", "--shard", "0/2", "--state-dir", str(tmp_path / "x/y")))
     lsq.build(args_for("--no-track", "--shard", "0/2", "--state-dir", str(tmp_path / "x")))
     assert (tmp_path / "x").is_dir()
+
+
+def test_a_train_on_a_set_without_calibration_is_unknown_and_counted(sim, classifier):
+    lookup = lookup_of(sim["track"])
+    msgs = [dataclasses.replace(m, sensors="inertial") for m in sim["T1"][:250]]
+    e, published = engine(lsq.new_state(classifier, lookup))
+    feed(e, msgs)  # over the wire: CreepEstimate/2 with its set
+    ideal = offline(sim["T1"][:250], classifier, lookup)
+    assert {r.adhesion_class for r in ideal} >= {"good", "vlow"}
+    answers = [m for _, m in published]
+    assert len(answers) == len(ideal) > 0
+    assert all(m.adhesion_class == "unknown" and m.confidence == 0.0 for m in answers)
+    assert e.extra["no_calibration"] == sum(m.estimating for m in answers) > 0
