@@ -93,6 +93,8 @@ ISOLATION_CHECK_S = 0.5
 #: tokens by then), serving nothing meanwhile, before it trusts a smaller set
 REJOIN_WAIT_S = 5.0
 LINGER_S = 3.0
+#: departed incarnations remembered for that wait, beyond which the old ones are dropped
+_MAX_LEFT = 1000
 _STOP = object()
 
 #: ``handover(state, mine) -> state``: on the worker thread, after the view changed;
@@ -407,6 +409,8 @@ class ShardMember:
             self.members.update(key, alive)
             for n in before - self.members.others():
                 self._left_at[n] = at
+            if len(self._left_at) > _MAX_LEFT:
+                self._left_at = {n: t for n, t in self._left_at.items() if t >= at - LINGER_S}
             self._changed_at = at
         elif kind == "seeded":
             self._seeded = True
@@ -438,9 +442,9 @@ class ShardMember:
                     )
             self._seeded, self._reseed = False, True
         elif self._reseed:  # back: read the tokens alive again, as at the start
+            self._seed()  # (a failure is tried again at the next check)
             self._reseed = False
             self._await_until = now + REJOIN_WAIT_S
-            self._seed()
         if self._await_until is not None and (
             now >= self._await_until or self._awaited <= m.others()
         ):
@@ -515,7 +519,8 @@ class ShardMember:
 
     @property
     def ready(self) -> bool:
-        return self._ready.is_set()
+        """Whether this worker serves its trains (acknowledged, and it has a router)."""
+        return self._target.ready
 
 
 def service(

@@ -89,8 +89,10 @@ def test_two_hashed_lsq_workers_serve_every_train_once(tmp_path):
                     return False
                 lsq_out = sum(s.published for s in got["lsq"])
                 taken = sum(s.received for s in got["lsq"])
+                queued = [got["kbf"], *got["lsq"]]  # counted on arrival: drained too
                 return (
                     got["kbf"].received >= 3 * 290
+                    and all(s.extra.get("queue_depth", 0) == 0 for s in queued)
                     and taken == got["kbf"].published
                     and got["agg"].received == lsq_out
                     and len(seen) == lsq_out
