@@ -30,6 +30,7 @@ from railgrip.estimation.lsq import greybox_parts
 from railgrip.physics.params import DEFAULT_SETUP
 from railgrip.physics.sensors import MemsSensors, channel_truth
 from railgrip.physics.vehicle import front_half
+from railgrip.records import LEVELS
 from railgrip.sensorsets import INERTIAL
 
 #: [Hz] the band of the band-passed comparisons (4th-order Butterworth, forwards and back)
@@ -236,7 +237,7 @@ def _f11(yd, psid, M, V: float) -> list[float]:
     return out
 
 
-def eq39_table(seeds=(51, 52), levels=("dry", "wet", "low", "vlow"), V: float = 20.0) -> dict:
+def eq39_table(seeds=(51, 52), levels=LEVELS, V: float = 20.0) -> dict:
     """f11 [MN] mean and std over the windows of ``seeds``, full scale, by the source of
     y - d (psi' and M from the filter but in the first row), and the R^2 [%] of y - d with a
     fraction alpha of the accelerometers' error added to the truth."""
