@@ -56,3 +56,11 @@ recordings: $(STAMP)
 .PHONY: soak
 soak: $(STAMP)
 	$(BIN)/railgrip fleet soak --train-km 2000 --seed 1 --jobs 2 --out bench/fleet
+
+# The fault and hostile-input soak of bench/faults/soak.json (bench/soak_faults.py): the kill -9
+# cycle of tests/e2e/test_faults.py and the attacks of tests/e2e/test_hostile.py for
+# SOAK_MINUTES over real processes on loopback, with RSS and rejection counts; not in `make test`.
+SOAK_MINUTES ?= 10
+.PHONY: soak-faults
+soak-faults: $(STAMP)
+	$(BIN)/python -m bench.soak_faults --minutes $(SOAK_MINUTES) --out bench/faults/soak.json

@@ -45,6 +45,7 @@ from pathlib import Path
 import pytest
 from railgrip.services import status
 
+from railgrip.errors import MessageError
 from railgrip.io.bus import Bus, BusOptions
 from railgrip.io.codec import Encoded, decode
 from railgrip.io.keys import liveliness_key, stats_key
@@ -91,10 +92,12 @@ def pipeline_file(path: Path, endpoint: str, fleet: str) -> Path:
 @dataclass
 class Tap:
     """What the test's own session sees: every frame of every stage with its arrival time
-    [monotonic s], and every liveliness token change of the fleet."""
+    [monotonic s], and every liveliness token change of the fleet (the frames of ``train``
+    alone when given; the soak of bench/soak_faults.py taps its genuine train)."""
 
     bus: Bus
     fleet: str
+    train: str = "*"
     sensors: list = field(default_factory=list)  # (t, seq)
     creep: list = field(default_factory=list)  # (t, sensor_seq)
     adhesion: list = field(default_factory=list)  # (t, AdhesionEstimate)
@@ -105,7 +108,7 @@ class Tap:
         import zenoh
 
         self._lock = threading.Lock()
-        train = f"railgrip/{self.fleet}/train/*"
+        train = f"railgrip/{self.fleet}/train/{self.train}"
         self._subs = [
             self.bus.subscribe(f"{train}/sensors", self._on(self.sensors, sensor_seq)),
             self.bus.subscribe(
@@ -128,7 +131,10 @@ class Tap:
 
     def _on(self, into: list, pick):
         def on_sample(_key: str, payload: bytes) -> None:
-            value = pick(payload)
+            try:
+                value = pick(payload)
+            except MessageError:  # a forged frame (the soak's), not a stage's output
+                return
             with self._lock:
                 into.append((time.monotonic(), value))
 
