@@ -37,7 +37,10 @@ lookup on the fetched chunks only, so the step never waits on the bus. ``--track
 chainage outside the data, no store answering) is counted in ServiceStats
 ``extra["track_unavailable"]`` (one per failed lookup) and the estimator carries on: without
 d(x) it publishes AR(2)-only results (``class`` "unknown" from the with-track classifier
-until d(x) is back).
+until d(x) is back). The track client's counters are in ``extra`` too
+(:meth:`railgrip.io.trackclient.TrackClient.counts`: ``track_queries``, ``track_invalid``
+for refused replies, ``track_conflicts``, ``track_refreshed`` for routes dropped on a new
+version).
 
 Synchronisation across restarts (``--state FILE``)
 --------------------------------------------------
@@ -405,6 +408,8 @@ def build(args: argparse.Namespace):
             from railgrip.io.trackclient import track_client
 
             client = track_client(ctx.bus, ctx.fleet)
+            gauges = svc.engine.gauges  # the track client's counters in the stats too
+            svc.engine.gauges = lambda: {**gauges(), **client.counts()}
             st.stage.make = lambda: chain.make_estimator(
                 classifier, client.cached_lookup, geometry=client.cached_geometry
             )

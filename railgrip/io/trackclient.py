@@ -23,6 +23,7 @@ Interface (the client is a :class:`railgrip.physics.track.TrackLookup`)::
     d = client.cached_lookup("r1", x)                 # d(x) from fetched chunks, never asks
     g = client.cached_geometry("r1", x)               # (curvature, cant) likewise, or None
     client.check_version("r1")                        # the store's version asked now
+    client.counts()                                   # queries, invalid, conflicts, refreshed
 
 The lsq service fetches, before each creep estimate, the range the estimator may read
 (:meth:`railgrip.stages.adhesion.AdhesionStage.track_span`) and hands the estimator
@@ -306,6 +307,17 @@ class TrackClient:
             f"no track store answered {sel} within {self.timeout_s:g} s; start "
             f"`railgrip trackstore --tracks FILE.npz --fleet {self.fleet}` serving route {route!r}"
         )
+
+    def counts(self) -> dict[str, float]:
+        """The counters as ServiceStats ``extra`` figures: ``track_queries``,
+        ``track_invalid``, ``track_conflicts``, ``track_refreshed`` (the lsq service shows
+        them)."""
+        return {
+            "track_queries": float(self.queries),
+            "track_invalid": float(self.invalid),
+            "track_conflicts": float(self.conflicts),
+            "track_refreshed": float(self.refreshed),
+        }
 
     # -- versions ------------------------------------------------------------------------
 

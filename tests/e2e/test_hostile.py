@@ -222,7 +222,9 @@ def test_a_flat_track_from_a_second_queryable_is_refused(pipe, recording):
     assert len(got) == len(want) and any(a.adhesion_class == "vlow" for a in want)
     for g, w in zip(got, want, strict=True):
         assert_same(g, w, tol=1e-9)
-    assert pipe.stats("lsq").extra.get("track_unavailable", 0.0) == 0.0
+    extra = pipe.stats("lsq").extra
+    assert extra.get("track_unavailable", 0.0) == 0.0
+    assert extra["track_invalid"] >= 1.0 and extra["track_conflicts"] == 0.0  # flat, refused
 
 
 # --------------------------------------------------------------------------------------

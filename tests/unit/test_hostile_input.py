@@ -504,6 +504,12 @@ def test_a_chunk_whose_samples_fail_its_checksum_is_refused_counted_and_not_cach
     with pytest.raises(TrackError, match="checksum mismatch"):
         client.lookup("r", np.array([250.0]))
     assert client.invalid == 1 and client.cached == [] and client.version("r") is None
+    assert client.counts() == {
+        "track_queries": 1.0,
+        "track_invalid": 1.0,
+        "track_conflicts": 0.0,
+        "track_refreshed": 0.0,
+    }
     served[:] = [genuine]  # the genuine reply is taken on the next ask
     assert client.lookup("r", np.array([250.0]))[0] == track_d(0)[1000]
     assert client.invalid == 1 and len(client.cached) == 1
