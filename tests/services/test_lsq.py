@@ -29,7 +29,7 @@ from railgrip.estimation.adhesion import AdhesionEstimator
 from railgrip.estimation.kbf import estimate
 from railgrip.io.codec import decode, encode
 from railgrip.io.keys import adhesion_key, creep_key
-from railgrip.io.trackclient import TrackClient
+from railgrip.io.trackclient import REFRESH_S, TrackClient
 from railgrip.physics.sensors import Odometry
 from railgrip.physics.track import TrackSet
 from railgrip.records import AdhesionEstimate, CreepEstimate, SensorFrame
@@ -221,6 +221,42 @@ def test_track_store_chunks_fetched_before_each_step_give_the_same_estimates(
     assert e.extra["track_unavailable"] == est.track_errors == ref_est.track_errors
     # each chunk asked for once, and one outside the data (out_of_range) once
     assert client.queries == len(client.cached) + 1
+
+
+def test_a_track_store_restarted_on_a_changed_file_is_taken_up_without_restarting_lsq(
+    sim, classifier, tmp_path
+):
+    path = tmp_path / "tracks.npz"
+    old = sim["track"]
+    TrackSet([old]).save(path)
+    serving = [local_query(StoreState.load([path]))]
+    now = [0.0]
+    client = TrackClient(
+        lambda sel, t: serving[0](sel, t), FLEET, chunk_m=200.0, clock=lambda: now[0]
+    )
+    read: list[tuple[np.ndarray, np.ndarray]] = []  # (x, d) of every lookup the estimator made
+
+    def lookup(route, x):
+        d = client.cached_lookup(route, x)
+        read.append((np.asarray(x, dtype=float).copy(), np.asarray(d).copy()))
+        return d
+
+    state = lsq.new_state(classifier, lookup)
+    state.fetch = client.fetch
+    e, _ = engine(state)
+    half = len(sim["T1"]) // 2
+    feed(e, sim["T1"][:half])
+    # d(x) interpolated on a chunk rounds differently from the whole route's (~1e-16)
+    assert read and all(np.allclose(d, old.d_at(x), rtol=1e-12, atol=1e-15) for x, d in read)
+    # the store is restarted on a changed file (the profile mirrored); the same lsq goes on
+    new = dataclasses.replace(old, d_m=-old.d_m)
+    TrackSet([new]).save(path)
+    serving[0] = local_query(StoreState.load([path]))
+    now[0] = REFRESH_S + 1.0  # its next version check
+    read.clear()
+    feed(e, sim["T1"][half:])
+    assert client.refreshed == 1
+    assert read and all(np.allclose(d, new.d_at(x), rtol=1e-12, atol=1e-15) for x, d in read)
 
 
 def test_no_track_runs_the_ar2_estimator_only(sim):
