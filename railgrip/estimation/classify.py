@@ -521,7 +521,7 @@ class Classifier:
             if not d2_good > gate:
                 return None
         mu = sum(p * self.models[c].mu_true for c, p in post.items() if c in LOW_CLASSES) / p_low
-        return "low", mu, p_low, "slide"
+        return "low", mu, min(1.0, p_low), "slide"  # the sum may round above 1
 
 
 def _nan(x, shape: tuple[int, ...]) -> np.ndarray:

@@ -350,6 +350,7 @@ def _weighted_stats(X: np.ndarray, w: np.ndarray) -> tuple[list, list]:
     m = (w[:, None] * X).sum(axis=0) / W
     D = X - m
     cov = (w[:, None, None] * D[:, :, None] * D[:, None, :]).sum(axis=0) / (W - (w * w).sum() / W)
+    cov = 0.5 * (cov + cov.T)  # symmetric to rounding, as np.cov is
     floor = np.diag((0.01 * np.abs(m) + 1e-6) ** 2)
     return m.tolist(), (cov + floor).tolist()
 

@@ -325,22 +325,39 @@ def test_fit_calibration_needs_k_plus_2_samples_per_cell():
 
 
 def test_shipped_calibration_covers_the_issue_range():
+    from railgrip.reproduce.calibration import BRAKING_MPS2, CURVE_CREEPAGE
+
     doc = json.loads(DEFAULT_PATH.read_text())
     assert doc["format"] == FORMAT
     assert doc["speeds_mps"] == list(SPEEDS)
     assert doc["speeds_mps"][0] <= 15.0 and doc["speeds_mps"][-1] >= 40.0  # issue 4 item 5
-    exc = np.array(doc["excitation_m"])
+    cond = doc["conditions"]
+    assert cond == {"curve_creepage": list(CURVE_CREEPAGE), "braking_mps2": list(BRAKING_MPS2)}
+    nc, nb = len(CURVE_CREEPAGE), len(BRAKING_MPS2)
+    # the straight, constant-speed condition (0, 0): the speed x excitation grid
+    exc = np.array(doc["excitation_m"][0][0])
     assert exc.shape == (len(SPEEDS), 3)  # half, full, double
     assert np.all(np.diff(exc, axis=1) > 0)  # RMS y_FF grows with the irregularity scale
     assert 0 < doc["min_excitation_m"] < exc.min()
+    clf = Classifier(doc, feature_set="with_track")
+    assert clf.n_cells == nc * nb * len(SPEEDS)
+    # every class is calibrated on the straight cells and on the curves' cells at 15-45 m/s
+    # without braking; good also while braking at every speed
+    cal = clf.calibrated.reshape(len(CLASSIFIER_CLASSES), nc, nb, len(SPEEDS))
+    assert cal[:, 0, 0].all()
+    assert cal[:, :, 0, list(SPEEDS).index(15.0) :].all()
+    assert cal[list(clf.models).index("good"), 0].all()
     for fs, names in FEATURE_SETS.items():
         s = doc["sets"][fs]
         assert tuple(s["features"]) == names and set(s["classes"]) == set(CLASSIFIER_CLASSES)
         k = len(names)
+        sub = Classifier(doc, feature_set=fs)
         for c in CLASSIFIER_CLASSES:
-            assert np.array(s["classes"][c]["mean"]).shape == (len(SPEEDS), 3, k)
-            cov = np.array(s["classes"][c]["cov"])
-            assert np.all(np.linalg.eigvalsh(cov) > 0)  # positive definite everywhere
+            m = sub.models[c]
+            assert m.mean.shape == (sub.n_cells, 3, k)
+            ok = sub.calibrated[list(sub.models).index(c)]
+            cov = m.cov[ok]
+            assert np.all(np.linalg.eigvalsh(cov) > 0)  # positive definite where calibrated
             np.testing.assert_allclose(cov, np.swapaxes(cov, -1, -2), rtol=1e-12)
         # the mean true friction of each class's runs: Table 1's mu0 (good: dry and wet)
         mu = {c: s["classes"][c]["mu_true"] for c in CLASSIFIER_CLASSES}
