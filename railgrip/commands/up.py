@@ -5,7 +5,9 @@ With no file, ``railgrip up`` runs the shipped ``pipelines/default.toml``; ``--l
 overrides its ``[router] listen``; ``--http HOST:PORT`` sets where its ``web`` service (the
 live view) listens; ``--data DIR`` is the data folder (lsq's state, the aggregator's
 snapshot; ``{data}`` in the pipeline's args); ``--no-standby`` makes restarts cold starts;
-``--dry-run`` prints the command lines and starts nothing.
+``--dry-run`` prints the command lines and starts nothing. Of a pipeline with ``[[host]]``
+tables, ``--host NAME`` runs that host's part (its router meshed with the others', the
+services placed on it).
 """
 
 from __future__ import annotations
@@ -33,6 +35,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="pipeline file (TOML; default: the shipped pipelines/default.toml)",
     )
     parser.add_argument("--listen", metavar="ENDPOINT", help="override [router] listen")
+    parser.add_argument(
+        "--host",
+        metavar="NAME",
+        help="of a pipeline with [[host]] tables: run this host's part (its router, meshed "
+        "with the others', and the services placed on it)",
+    )
     parser.add_argument(
         "--secure",
         metavar="DIR",
@@ -76,6 +84,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     pipeline = load_pipeline(args.pipeline)
+    if pipeline.hosts:
+        from railgrip.orchestrate.launch import for_host
+
+        if args.host is None:
+            names = ", ".join(h.name for h in pipeline.hosts)
+            raise ConfigError(f"{pipeline.source} has hosts ({names}): give --host NAME")
+        if args.listen or args.secure:
+            raise ConfigError(
+                "--listen and --secure take a pipeline on one router: each [[host]] says "
+                "where its router listens"
+            )
+        pipeline = for_host(pipeline, args.host)
+    elif args.host is not None:
+        raise ConfigError(f"--host {args.host}: {pipeline.source} has no [[host]] tables")
     if args.secure:
         from railgrip.orchestrate.launch import with_secure
 

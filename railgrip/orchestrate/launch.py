@@ -21,6 +21,27 @@ Pipeline file (TOML)
     name = "echo"
     module = "tests.e2e.test_router"   # optional: run `python -m MODULE` instead of `railgrip NAME`
 
+Several machines (a router each, in a mesh) take ``[[host]]`` tables instead of ``[router]``::
+
+    [[host]]
+    name = "a"
+    listen = "tcp/127.0.0.1:7447"      # host a's router
+    [[host]]
+    name = "b"
+    listen = "tcp/127.0.0.1:7448"
+
+    [[service]]
+    name = "lsq"
+    workers = 2
+    host = ["a", "b"]                  # one host per worker, or one name for all (default:
+                                       # the first host)
+
+``railgrip up --host b`` runs host b's part (:func:`for_host`): its router, connected to the
+other hosts' routers, and the workers placed on it, each with its index and instance in the
+whole service (``--shard 1/2``, ``lsq-1``), connected to that router; ``up``'s own stats and
+token are instance ``up-b``. Each host runs its own ``up``; a secured pipeline runs on one
+router.
+
 Relative ``zenoh_config`` and ``secure`` paths are taken from the pipeline file's directory.
 With no file, ``railgrip up`` runs ``pipelines/default.toml``; ``--listen`` overrides
 ``[router] listen``.
@@ -83,6 +104,7 @@ import argparse
 import contextlib
 import importlib.util
 import os
+import re
 import sys
 import tomllib
 from collections.abc import Iterator
@@ -99,12 +121,14 @@ from railgrip.services import SERVICES
 
 #: the shipped default pipeline (``pipelines/default.toml``)
 DEFAULT_PIPELINE = folder("pipelines") / "default.toml"
-_TOP_KEYS = {"fleet", "zenoh_config", "secure", "router", "service"}
+_TOP_KEYS = {"fleet", "zenoh_config", "secure", "router", "host", "service"}
 _ROUTER_KEYS = {"listen"}
-_SERVICE_KEYS = {"name", "args", "workers", "shards", "module"}
+_HOST_KEYS = {"name", "listen"}
+_SERVICE_KEYS = {"name", "args", "workers", "shards", "module", "host"}
 #: limits of a pipeline file: its size [bytes], its [[service]] tables, and one service's
 #: workers (ASSUMPTION: 64, processes for one machine's cores many times over)
 MAX_FILE_BYTES = 1024 * 1024
+_HOST_NAME = re.compile(r"[A-Za-z0-9_.-]+")
 MAX_SERVICES = 64
 MAX_WORKERS = 64
 
@@ -123,6 +147,10 @@ class ServiceEntry:
     workers: int = 1
     shards: tuple[str, ...] | None = None
     module: str | None = None
+    #: the host of each worker (``[[host]]`` names), or None without hosts
+    hosts: tuple[str, ...] | None = None
+    #: the workers this ``up`` runs (:func:`for_host`), or None for all
+    only: tuple[int, ...] | None = None
 
     def __post_init__(self):
         where = f"[[service]] {self.name!r}"
@@ -158,6 +186,20 @@ class ServiceEntry:
             return [self.name]
         return [f"{self.name}-{i}" for i in range(self.workers)]
 
+    def here(self) -> list[tuple[int, str]]:
+        """(worker index, instance) of the workers this ``up`` runs."""
+        return [
+            (i, x) for i, x in enumerate(self.instances()) if self.only is None or i in self.only
+        ]
+
+
+@dataclass(frozen=True)
+class Host:
+    """One ``[[host]]`` table: a machine's router, meshed with the other hosts' routers."""
+
+    name: str
+    listen: str
+
 
 @dataclass(frozen=True)
 class Pipeline:
@@ -171,6 +213,12 @@ class Pipeline:
     secure: str | None = None
     #: whether the secure directory uses TLS (its ``fleet.json``; :func:`with_secure`)
     secure_tls: bool = True
+    #: the ``[[host]]`` tables (empty: one router, ``[router]``)
+    hosts: tuple[Host, ...] = ()
+    #: the host this ``up`` runs (:func:`for_host`), and the other hosts' routers its router
+    #: connects to
+    host: str | None = None
+    peers: tuple[str, ...] = ()
 
     def __post_init__(self):
         # services connect to it, so port 0 ("any") is refused like for --connect
@@ -190,6 +238,13 @@ class Pipeline:
                     "e.g. tcp/127.0.0.1:7447"
                 )
             )
+        for h in self.hosts:
+            hep = parse_endpoint(h.listen, role=f"[[host]] {h.name!r} listen")
+            if self.zenoh_config is None and not hep.is_loopback:
+                raise ConfigError(
+                    f"{self.source}: [[host]] {h.name!r} listens on {h.listen!r}, not a "
+                    "loopback address; set zenoh_config to deploy across machines"
+                )
         seen: dict[str, str] = {}
         for svc in self.services:
             for inst in svc.instances():
@@ -212,6 +267,13 @@ def parse_pipeline(data: dict[str, Any], source: str = "<memory>") -> Pipeline:
     if not isinstance(router, dict) or set(router) - _ROUTER_KEYS:
         raise ConfigError(f"{source}: [router] takes only {sorted(_ROUTER_KEYS)}")
     listen = router.get("listen", DEFAULT_ENDPOINT)
+    hosts = _parse_hosts(data.get("host", []), source)
+    if hosts:
+        if "router" in data:
+            raise ConfigError(
+                f"{source}: [router] and [[host]] both say where routers listen: give one"
+            )
+        listen = hosts[0].listen
     fleet = data.get("fleet", "default")
     if not isinstance(fleet, str) or not fleet:
         raise ConfigError(f"{source}: fleet must be a non-empty string, got {fleet!r}")
@@ -236,13 +298,15 @@ def parse_pipeline(data: dict[str, Any], source: str = "<memory>") -> Pipeline:
         shards = t.get("shards")
         if not isinstance(args, list) or (shards is not None and not isinstance(shards, list)):
             raise ConfigError(f"{source}: [[service]] {t['name']!r}: args and shards are lists")
+        workers = t.get("workers", len(shards) if shards else 1)
         services.append(
             ServiceEntry(
                 name=t["name"],
                 args=tuple(args),
-                workers=t.get("workers", len(shards) if shards else 1),
+                workers=workers,
                 shards=tuple(shards) if shards is not None else None,
                 module=t.get("module"),
+                hosts=_service_hosts(t, workers, hosts, source),
             )
         )
     paths = {}
@@ -254,8 +318,78 @@ def parse_pipeline(data: dict[str, Any], source: str = "<memory>") -> Pipeline:
             if source != "<memory>" and not os.path.isabs(value):
                 value = str(Path(source).parent / value)
         paths[key] = value
-    pipeline = Pipeline(listen, fleet, tuple(services), paths["zenoh_config"], source)
+    if hosts and paths["secure"]:
+        raise ConfigError(
+            f"{source}: a secured pipeline runs on one router ([router], no [[host]])"
+        )
+    pipeline = Pipeline(listen, fleet, tuple(services), paths["zenoh_config"], source, hosts=hosts)
     return with_secure(pipeline, paths["secure"]) if paths["secure"] else pipeline
+
+
+def _parse_hosts(tables: Any, source: str) -> tuple[Host, ...]:
+    if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
+        raise ConfigError(f"{source}: hosts are [[host]] tables (an array of tables)")
+    hosts = []
+    for t in tables:
+        if set(t) != _HOST_KEYS:
+            raise ConfigError(f"{source}: a [[host]] has exactly {sorted(_HOST_KEYS)}, got {t!r}")
+        name, listen = t["name"], t["listen"]
+        if not isinstance(name, str) or _HOST_NAME.fullmatch(name) is None:
+            raise ConfigError(f"{source}: [[host]] name {name!r}: letters, digits, '_', '.', '-'")
+        if not isinstance(listen, str):
+            raise ConfigError(f"{source}: [[host]] {name!r}: listen is an endpoint")
+        hosts.append(Host(name, listen))
+    names = [h.name for h in hosts]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{source}: two [[host]] tables have the same name")
+    listens = [h.listen for h in hosts]
+    if len(set(listens)) != len(listens):
+        raise ConfigError(f"{source}: two [[host]] tables listen on the same endpoint")
+    return tuple(hosts)
+
+
+def _service_hosts(
+    t: dict, workers: Any, hosts: tuple[Host, ...], source: str
+) -> tuple[str, ...] | None:
+    """Each worker's host: ``host = "a"`` (every worker) or a list, one per worker; without
+    it the first host's. None without hosts."""
+    where = f"{source}: [[service]] {t['name']!r}"
+    given = t.get("host")
+    if not hosts:
+        if given is not None:
+            raise ConfigError(f"{where}: host {given!r} but the pipeline has no [[host]]")
+        return None
+    if type(workers) is not int:
+        return None  # ServiceEntry says what is wrong with it
+    names = {h.name for h in hosts}
+    if given is None:
+        given = hosts[0].name
+    per = [given] * workers if isinstance(given, str) else given
+    if not isinstance(per, list) or len(per) != workers:
+        raise ConfigError(f"{where}: host is a host's name or a list of one per worker")
+    for h in per:
+        if h not in names:
+            raise ConfigError(f"{where}: no [[host]] named {h!r} (hosts: {sorted(names)})")
+    return tuple(per)
+
+
+def for_host(pipeline: Pipeline, name: str) -> Pipeline:
+    """The part of ``pipeline`` that ``railgrip up --host NAME`` runs: the host's router,
+    connected to the other hosts' routers, and the service workers placed on it (each keeps
+    its index and instance: ``--shard i/N`` of the whole service)."""
+    by_name = {h.name: h for h in pipeline.hosts}
+    if name not in by_name:
+        known = ", ".join(by_name) or "none"
+        raise ConfigError(f"{pipeline.source}: no [[host]] named {name!r} (hosts: {known})")
+    services = []
+    for svc in pipeline.services:
+        mine = tuple(i for i, h in enumerate(svc.hosts or ()) if h == name)
+        if mine:
+            services.append(replace(svc, only=mine))
+    peers = tuple(h.listen for h in pipeline.hosts if h.name != name)
+    return replace(
+        pipeline, listen=by_name[name].listen, services=tuple(services), host=name, peers=peers
+    )
 
 
 def with_secure(pipeline: Pipeline, directory: str, listen: str | None = None) -> Pipeline:
@@ -324,10 +458,11 @@ def plan(pipeline: Pipeline, data: str | os.PathLike | None = None) -> list[list
     zc = ["--zenoh-config", pipeline.zenoh_config] if pipeline.zenoh_config else []
     if pipeline.secure is not None:
         zc += ["--secure", pipeline.secure]
-    cmds = [["railgrip", "router", "--listen", pipeline.listen, *zc]]
+    links = [a for p in pipeline.peers for a in ("--connect", p)]
+    cmds = [["railgrip", "router", "--listen", pipeline.listen, *links, *zc]]
     for svc in pipeline.services:
         head = ["python", "-m", svc.module] if svc.module else ["railgrip", svc.name]
-        for i, inst in enumerate(svc.instances()):
+        for i, inst in svc.here():
             cmd = [*head, "--connect", pipeline.listen, "--fleet", pipeline.fleet, *zc]
             if "--instance" not in svc.args:
                 cmd += ["--instance", inst]
@@ -433,7 +568,7 @@ def check_service_args(pipeline: Pipeline) -> None:
     and names that are no railgrip service are left to :func:`check_runnable`."""
     cmds = iter(plan(pipeline)[1:])
     for svc in pipeline.services:
-        lines = [next(cmds) for _ in svc.instances()]
+        lines = [next(cmds) for _ in svc.here()]
         if svc.module is not None or svc.name not in SERVICES:
             continue
         parser = _ArgsParser(f"railgrip {svc.name}")
@@ -466,6 +601,11 @@ def _router_ready(pipeline: Pipeline, timeout_s: float) -> None:
     )
 
 
+def up_instance(pipeline: Pipeline) -> str:
+    """The instance of ``up``'s own stats and token: ``up``, or ``up-<host>``."""
+    return "up" if pipeline.host is None else f"up-{pipeline.host}"
+
+
 @contextlib.contextmanager
 def _supervisor_bus(pipeline: Pipeline) -> Iterator[Any]:
     """The session ``up`` publishes its own stats through (service ``up``, instance ``up``),
@@ -490,7 +630,7 @@ def _supervisor_bus(pipeline: Pipeline) -> Iterator[Any]:
         connect=(pipeline.listen,),
         zenoh_config=pipeline.zenoh_config,
         fleet=pipeline.fleet,
-        instance="up",
+        instance=up_instance(pipeline),
         stats_interval_s=1.0,
         **kw,
     )
@@ -525,7 +665,7 @@ def run_pipeline(
             folder_.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ConfigError(f"cannot create the data folder {folder_}: {exc}") from None
-    pairs = [(s.name, inst) for s in pipeline.services for inst in s.instances()]
+    pairs = [(s.name, inst) for s in pipeline.services for _, inst in s.here()]
     slots = [Slot("router", "-", cmds[0], router=True)]
     slots += [Slot(n, i, cmd) for (n, i), cmd in zip(pairs, cmds[1:], strict=True)]
     supervisor = Supervisor(
@@ -533,6 +673,7 @@ def run_pipeline(
         router_ready=lambda timeout_s: _router_ready(pipeline, timeout_s),
         open_bus=lambda: _supervisor_bus(pipeline),
         fleet=pipeline.fleet,
+        instance=up_instance(pipeline),
         policy=policy,
         standby=standby,
         grace_s=grace_s,

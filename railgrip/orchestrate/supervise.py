@@ -453,6 +453,9 @@ class Supervisor:
         once the router is ready; its stats and liveliness make ``up`` visible in ``status``.
     fleet
         For the liveliness keys of the services.
+    instance
+        The instance of the supervisor's own stats and token (``up``; ``up-<host>`` for one
+        host of a pipeline with hosts).
     """
 
     def __init__(
@@ -467,6 +470,7 @@ class Supervisor:
         grace_s: float = 5.0,
         router_timeout_s: float = 10.0,
         log: Callable[[str], None] | None = None,
+        instance: str = "up",
     ):
         if not slots or not slots[0].router or any(s.router for s in slots[1:]):
             raise ConfigError("a supervisor needs the router's slot first, and only one")
@@ -474,6 +478,7 @@ class Supervisor:
         self.router_slot = slots[0]
         self.services = slots[1:]
         self.router_ready, self.open_bus, self.fleet = router_ready, open_bus, fleet
+        self.instance = instance
         self.policy = policy or RestartPolicy()
         self.standby, self.grace_s, self.router_timeout_s = standby, grace_s, router_timeout_s
         self.log = log or (lambda text: print(f"up: {text}", file=sys.stderr, flush=True))
@@ -497,7 +502,7 @@ class Supervisor:
         from railgrip.io.bus import BusOptions
         from railgrip.services.common import Service
 
-        opts = BusOptions(fleet=self.fleet, instance="up", stats_interval_s=1.0)
+        opts = BusOptions(fleet=self.fleet, instance=self.instance, stats_interval_s=1.0)
         svc = Service("up", opts, tick=lambda st, _now: (st, None), tick_interval_s=1.0)
         svc.start(bus)
         for key, n in self.counts.items():

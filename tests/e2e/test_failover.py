@@ -29,6 +29,7 @@ worker 0 has released it.
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import threading
@@ -38,6 +39,7 @@ import pytest
 from railgrip.services.shard import owner
 
 from railgrip.io import keys as K
+from railgrip.io.bus import Bus, BusOptions
 from railgrip.io.codec import decode
 from railgrip.records import AdhesionEstimate, ServiceStats
 from tests.conftest import REPO, STARTUP_S, free_port, wait_alive, wait_until
@@ -239,34 +241,48 @@ def test_a_killed_workers_train_moves_to_the_survivor_with_its_state_and_back(
     watcher.undeclare()
 
 
-def test_three_routers_one_killed_the_trains_that_reach_another_carry_on(
-    zenoh_router, bus, spawn, tmp_path
-):
-    # routers A (the test's), B and C in a mesh; kbf and one replay on B, worker 1 (the owner
-    # of ref-step) and a replay of ref-vlow on C, worker 0, the aggregator and this test on A
+def table_pids(stdout: str) -> dict[str, int]:
+    """name -> pid of the table ``up`` prints when everything has started."""
+    out = {}
+    for line in stdout.splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[2].isdigit() and parts[3] == "running":
+            out.setdefault(parts[0], int(parts[2]))
+    return out
+
+
+def test_three_hosts_one_router_killed_the_trains_that_reach_another_carry_on(spawn, tmp_path):
+    # hosts a, b, c, each its own `railgrip up --host`: kbf and the ref-step replay on b,
+    # worker 1 (the owner of ref-step) and a replay of ref-vlow on c, worker 0 and the
+    # aggregator on a, this test's session on a
     assert owner(TRAIN, [0, 1]) == 1
     fleet = FLEET + "-mesh"
-    b, c = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
-    common = ["--fleet", fleet]
-    tracks = ["--tracks", str(TRACK)]
-
-    def router(listen: str, *peers: str, tag: str):
-        links = [a for p in peers for a in ("--connect", p)]
-        p = spawn("-m", "railgrip.cli", "router", "--listen", listen, *links, tag=tag)
-        p.wait_output("router listening on", timeout_s=STARTUP_S)
-        return p
-
-    def lsq(i: int, endpoint: str):
-        return spawn.railgrip(
-            "lsq", endpoint, *common, "--instance", f"lsq-{i}", "--shard", f"{i}/2",
-            "--state-dir", str(tmp_path / "sync"), "--state-interval", "0.5", *tracks,
-            tag=f"lsq{i}",
-        )  # fmt: skip
+    a, b, c = (f"tcp/127.0.0.1:{free_port()}" for _ in range(3))
+    sync = tmp_path / "sync"
+    lsq_args = ["--state-dir", str(sync), "--state-interval", "0.5", "--tracks", str(TRACK)]
+    pipeline = tmp_path / "hosts.toml"
+    pipeline.write_text(
+        f"fleet = {json.dumps(fleet)}\n"
+        + "".join(
+            f"[[host]]\nname = {json.dumps(n)}\nlisten = {json.dumps(e)}\n"
+            for n, e in (("a", a), ("b", b), ("c", c))
+        )
+        + '[[service]]\nname = "kbf"\nhost = "b"\n'
+        + '[[service]]\nname = "lsq"\nworkers = 2\nhost = ["a", "c"]\n'
+        + f"args = {json.dumps(lsq_args)}\n"
+        + '[[service]]\nname = "aggregator"\nhost = "a"\n'
+        + f"args = {json.dumps(['--tracks', str(TRACK)])}\n"
+    )  # fmt: skip
+    ups = {
+        h: spawn("-m", "railgrip.cli", "up", str(pipeline), "--host", h, "--no-standby",
+                 "--data", str(tmp_path / f"data-{h}"), tag=f"up-{h}")
+        for h in ("a", "b", "c")
+    }  # fmt: skip
 
     def replay(name: str, endpoint: str):
         rec = REPO / "recordings" / f"{name}_full.mcap"
         return spawn.railgrip("replay", endpoint, str(rec), "--loop", "--rate", str(RATE),
-                              *common, tag=f"replay-{name}")  # fmt: skip
+                              "--fleet", fleet, tag=f"replay-{name}")  # fmt: skip
 
     got: list[tuple[float, AdhesionEstimate]] = []
     lock = threading.Lock()
@@ -279,67 +295,66 @@ def test_three_routers_one_killed_the_trains_that_reach_another_carry_on(
         with lock:
             return [e for u, e in got if u > t and e.seq == 0]
 
-    sub = bus.subscribe(K.adhesion_key(fleet, TRAIN), on_estimate)
-    router(b, zenoh_router, tag="router-b")
-    rc = router(c, zenoh_router, b, tag="router-c")
-    procs = {
-        "kbf": spawn.railgrip("kbf", b, *common, "--instance", "kbf", tag="kbf"),
-        "lsq-0": lsq(0, zenoh_router),
-        "lsq-1": lsq(1, c),
-        "agg": spawn.railgrip(
-            "aggregator", zenoh_router, *common, "--instance", "agg", *tracks, tag="agg"
-        ),
-    }
-    for inst, proc in procs.items():
-        name = {"agg": "aggregator"}.get(inst, inst.split("-")[0])
-        wait_alive(bus, K.liveliness_key(fleet, name, inst), proc)
-    step, vlow = replay("step", b), replay("vlow", c)
-    watch = [step, vlow, *procs.values()]
+    for up in ups.values():
+        up.wait_output("router ready", timeout_s=STARTUP_S, stream="stderr")
+    opts = BusOptions(connect=(a,), fleet=fleet, instance="pytest", wait_router_s=STARTUP_S)
+    with Bus.open(opts) as bus:
+        sub = bus.subscribe(K.adhesion_key(fleet, TRAIN), on_estimate)
+        watch = list(ups.values())
+        for name, inst in [("kbf", "kbf"), ("lsq", "lsq-0"), ("lsq", "lsq-1"),
+                           ("aggregator", "aggregator")]:  # fmt: skip
+            key = K.liveliness_key(fleet, name, inst)
+            wait_until(lambda k=key: bus.alive(k, 1.0), STARTUP_S, key, watch=watch)
+        step, vlow = replay("step", b), replay("vlow", c)
+        watch += [step, vlow]
 
-    def counted(name: str) -> object:
-        s = stats(bus, "lsq", "lsq-0", fleet)
-        return s is not None and s.extra.get(name, 0) >= 1 and s
+        def counted(name: str) -> object:
+            s = stats(bus, "lsq", "lsq-0", fleet)
+            return s is not None and s.extra.get(name, 0) >= 1 and s
 
-    wait_until(lambda: first_run_after(0.0), STARTUP_S, "worker 1's estimates", watch=watch)
-    wait_until(lambda: synced(tmp_path / "sync" / "1.json"), 60, "worker 1's state", watch=watch)
-    rc.popen.kill()  # router C: worker 1 and the ref-vlow train are cut off
-    t_kill = time.monotonic()
-    wait_until(lambda: counted("trains_taken"), 10, "worker 0 takes ref-step", watch=watch)
-    t_taken = time.monotonic()
-    procs["lsq-1"].wait_output("no router", timeout_s=10, stream="stderr")
-    # ref-step reaches router B: its estimates carry on from worker 0, synchronised
-    first = wait_until(lambda: first_run_after(t_kill), 30, "worker 0's estimates")[0]
-    assert plausible(first.features["sync_offset_m"]), first.features
-    router(c, zenoh_router, b, tag="router-c2")  # C again, on its port
-    t_back = time.monotonic()
-    s0 = wait_until(lambda: counted("trains_released"), 30, "worker 0 lets go", watch=watch)
-    again = wait_until(lambda: first_run_after(t_back), 30, "worker 1's estimates again")[0]
-    assert plausible(again.features["sync_offset_m"]), again.features
-    assert s0.extra["trains_taken"] == s0.extra["trains_released"] == 1
+        wait_until(lambda: first_run_after(0.0), STARTUP_S, "worker 1's estimates", watch=watch)
+        wait_until(lambda: synced(sync / "1.json"), 60, "worker 1's state", watch=watch)
+        router_c = wait_until(lambda: table_pids(ups["c"].stdout).get("router"), 10, "c's table")
+        os.kill(router_c, signal.SIGKILL)  # host c's router; its `up` starts it again
+        t_kill = time.monotonic()
+        wait_until(lambda: counted("trains_taken"), 10, "worker 0 takes ref-step")
+        t_taken = time.monotonic()
+        # c's `up` starts its router again within a second: worker 1, cut off meanwhile,
+        # takes ref-step back once worker 0 has released it (worker 0's window, 5 s of data,
+        # may not have filled in between)
+        s0 = wait_until(lambda: counted("trains_released"), 60, "worker 0 lets go", watch=watch)
+        assert s0.extra["trains_taken"] == s0.extra["trains_released"] == 1
+        assert "no router" in ups["c"].stderr  # worker 1 said it was cut off
+        # ref-step's estimates carry on, synchronised from the state handed over
+        after = wait_until(lambda: first_run_after(t_kill), 30, "ref-step's estimates again")
+        assert all(plausible(e.features["sync_offset_m"]) for e in after), after
 
-    def stretch_vlow():
-        segs = [decode(p) for _, p in bus.get(f"railgrip/{fleet}/network/**", 5.0)]
-        core = [s for s in segs if s.from_m >= VLOW_FROM_M and s.to_m <= VLOW_TO_M]
-        return core and all(s.adhesion_class == "vlow" for s in core)
+        def stretch_vlow():
+            segs = [decode(p) for _, p in bus.get(f"railgrip/{fleet}/network/**", 5.0)]
+            core = [s for s in segs if s.from_m >= VLOW_FROM_M and s.to_m <= VLOW_TO_M]
+            return core and all(s.adhesion_class == "vlow" for s in core)
 
-    wait_until(stretch_vlow, 30, "the very-low stretch in the picture", watch=watch)
-    # what router C's loss cost is counted: the ref-vlow frames put while it was gone
-    assert step.stop(signal.SIGINT) == 128 + signal.SIGINT
-    assert vlow.stop(signal.SIGINT) == 128 + signal.SIGINT
-    lost = re.search(r"replay: (\d+) of (\d+) messages not delivered", vlow.stdout)
-    assert lost and int(lost.group(1)) > 0, vlow.stdout
-    assert "not delivered" not in step.stdout, step.stdout
+        wait_until(stretch_vlow, 30, "the very-low stretch in the picture", watch=watch)
+        # what c's router cost is counted: the ref-vlow frames put while it was gone
+        assert step.stop(signal.SIGINT) == 128 + signal.SIGINT
+        assert vlow.stop(signal.SIGINT) == 128 + signal.SIGINT
+        lost = re.search(r"replay: (\d+) of (\d+) messages not delivered", vlow.stdout)
+        assert lost and int(lost.group(1)) > 0, vlow.stdout
+        assert "not delivered" not in step.stdout, step.stdout
+        sub.undeclare()
+        bus.close()
+    for up in ups.values():
+        assert up.stop(signal.SIGINT, timeout_s=60) == 0, up.stderr
 
     with lock:
         estimates = [e for _, e in got]
     tenures = runs(estimates)
-    assert len(tenures) >= 3  # worker 1, worker 0, worker 1 again
+    assert len(tenures) >= 2  # worker 1, then the holders after the kill
     for run in tenures:
         assert [e.seq for e in run] == list(range(len(run)))
     for prev, nxt in zip(tenures, tenures[1:], strict=False):
         assert nxt[0].t_ns - nxt[0].window_s * 1e9 >= prev[-1].t_ns - 1e7, (prev[-1], nxt[0])
     print(
-        f"\nrouter C killed: worker 0 took ref-step {t_taken - t_kill:.2f} s after; "
+        f"\nhost c's router killed: worker 0 took ref-step {t_taken - t_kill:.2f} s after; "
         f"ref-vlow lost {lost.group(1)} of {lost.group(2)} frames"
     )
-    sub.undeclare()
