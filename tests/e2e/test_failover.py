@@ -17,13 +17,13 @@ interleave their runs). At the end the very-low stretch is in the picture. The t
 the kill to the take-over and to the survivor's first estimate are printed (measured, not
 asserted).
 
-Three routers in a mesh (A, B, C), the services and two trains spread over them: router C,
-with worker 1 and the replay of a second train (ref-vlow), is killed. Worker 1 lives on, cut
-off: it serves nothing and says so; ref-step reaches router B, so its estimates carry on from
-worker 0 with worker 1's state, and the picture keeps the very-low stretch; the ref-vlow
-frames put while C was gone are counted by their replay. C is started again on its port:
-worker 1's session reconnects, reads the tokens alive again and takes ref-step back once
-worker 0 has released it.
+Three hosts in a mesh, each its own ``railgrip up --host`` of one pipeline file with
+``[[host]]`` tables (a router each; kbf and the ref-step replay on b, worker 1 and a replay of
+ref-vlow on c, worker 0 and the aggregator on a): host c's router is killed and its ``up``
+starts it again. Worker 1 lives on, cut off: it serves nothing and says so; worker 0 takes
+ref-step and releases it when worker 1 is back, which then takes it back; ref-step's estimates
+go on synchronised, the picture keeps the very-low stretch, and the ref-vlow frames put while
+c's router was gone are counted by their replay.
 """
 
 from __future__ import annotations
