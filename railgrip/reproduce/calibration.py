@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from railgrip.errors import ConfigError
 from railgrip.estimation.chain import OPERATIONAL_NOISE, make_estimator, operational_filter
 from railgrip.estimation.classify import (
     FEATURE_SETS,
@@ -178,7 +179,10 @@ def calibrate(
     if straight_from is not None:
         doc = json.loads(Path(straight_from).read_text())
         if doc.get("conditions"):
-            raise ValueError(f"{straight_from} has condition cells: give a straight calibration")
+            raise ConfigError(
+                f"{straight_from} has condition cells: --straight-from takes a straight "
+                "calibration (`railgrip calibrate --straight-only`)"
+            )
         progress(f"calibrate: straight cells from {straight_from}")
     else:
         doc = _calibrate_straight(progress, t0)

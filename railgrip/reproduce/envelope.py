@@ -25,9 +25,11 @@ post-processing with track data, the shipped calibration) where trains in servic
   the :data:`SPEED_WINDOW_S` of the ramp centred on the time it passes that speed (the last
   window of the ramp for its top speed);
 * **classification per class** (good: dry and wet; low; very low) on the constant-speed
-  straight runs, in the body of the curve (transitions excluded), while braking and while
-  accelerating: the fraction of the windows classed as their level's class (``unknown``
-  counts as wrong), the fraction decided and the count of each class given, overall and by
+  straight runs, in the body of the curve (transitions excluded; ``curve_entered``: the
+  same curve entered after :data:`BRAKE_HOLD_S` of straight running, synchronised, as a
+  train in service enters a curve), while braking and while accelerating: the fraction of
+  the windows classed as their level's class (``unknown`` counts as wrong), the fraction
+  decided, the count of each class given and of the unknown ones by why, overall and by
   scale (the straight runs also by speed); windows of the straight and curve runs from
   :func:`railgrip.reproduce.calibration.settle_s` on (the synchronisation has locked);
 * **departure**: the distance [m] from the front wheelset's place at the station stop of
@@ -101,6 +103,15 @@ def curve(duration_s: float) -> Curve:
     train and ends just beyond the front wheelset's last position."""
     to_m = X_START_M + CURVE_SPEED_MPS * duration_s + REACH_M + 50.0
     return Curve(CURVE_FROM_M, to_m, CURVE_RADIUS_M, CURVE_CANT_M, CURVE_TRANSITION_M)
+
+
+def curve_entered(duration_s: float, lead_s: float) -> Curve:
+    """:func:`curve` for a run of ``lead_s + duration_s`` that runs ``lead_s`` on straight
+    track first (the synchronisation acquires there): its entry transition starts where
+    the front wheelset is after ``lead_s``."""
+    start = X_START_M + CURVE_SPEED_MPS * lead_s + REACH_M
+    to_m = X_START_M + CURVE_SPEED_MPS * (lead_s + duration_s) + REACH_M + 50.0
+    return Curve(start, to_m, CURVE_RADIUS_M, CURVE_CANT_M, CURVE_TRANSITION_M)
 
 
 def stop_profile(from_mps: float, hold_s: float, dwell_s: float, top_mps: float) -> SpeedProfile:
@@ -252,7 +263,9 @@ def envelope_data(*, quick: bool = False) -> dict:
     per_seed: dict[str, list] = {k: [] for k in ("curve", "curve_raw", "acceleration", "braking")}
     const_seed: dict[str, list] = {f"{v:g}": [] for v in st["speeds"]}
     ramp_seed: dict[str, list] = {f"{v:g}": [] for v in st["speeds"]}
-    tallies = {k: _Tally() for k in ("straight", "curve", "braking", "acceleration")}
+    tallies = {
+        k: _Tally() for k in ("straight", "curve", "curve_entered", "braking", "acceleration")
+    }
     departure: list[dict] = []
     brake_detail: list[dict] = []
     by_speed: dict[str, _Tally] = {}
@@ -290,6 +303,14 @@ def envelope_data(*, quick: bool = False) -> dict:
                     and o.from_m >= body[0]
                     and o.to_m <= body[1]
                 ],
+            )
+        # the same curve entered synchronised, after straight running (as in service)
+        hold = st["brake_hold_s"]
+        cve = curve_entered(dur, hold)
+        body_e = (cve.from_m + cve.transition_m, cve.to_m - cve.transition_m)
+        for p in _run(seed, hold + dur, speed_mps=CURVE_SPEED_MPS, curves=(cve,)):
+            tallies["curve_entered"].add(
+                p, [o for o in p.results if o.from_m >= body_e[0] and o.to_m <= body_e[1]]
             )
         keep = prs[0].run.result.t_s >= TRANSIENT_S
         per_seed["curve"].append(_table(prs, lambda p, k=keep, c=correction: _r2(p, k, c[p.case])))
@@ -408,7 +429,7 @@ def _sections(data: dict) -> list[dict]:
                 at_most(worst, SPEED_CHANGE_TOL, unit="points"),
             )
         )
-    for cond in ("curve", "braking", "straight"):
+    for cond in ("curve", "curve_entered", "braking", "straight"):
         for cls, r in data["classification"][cond].items():
             acc = r["accuracy"]
             rows.append(

@@ -14,13 +14,14 @@ import copy
 import numpy as np
 import pytest
 
+from railgrip.errors import ConfigError
 from railgrip.estimation.adhesion import CurvingBias
 from railgrip.estimation.chain import make_estimator
-from railgrip.estimation.classify import CONDITIONS, FORMAT, Classifier, _cell_weights
+from railgrip.estimation.classify import CONDITIONS, DEFAULT_PATH, FORMAT, Classifier, _cell_weights
 from railgrip.physics.params import DEFAULT_SETUP
 from railgrip.physics.vehicle import WHEELSET_DOF, linear_curving_steady_state
 from railgrip.records import CreepEstimate
-from railgrip.reproduce.calibration import _weighted_stats, curve_radius_m
+from railgrip.reproduce.calibration import _weighted_stats, calibrate, curve_radius_m
 
 NAMES = ("pole_freq_hz_avg", "pole_damping_avg")
 SPEEDS = np.array([10.0, 20.0, 30.0])
@@ -237,3 +238,10 @@ def test_a_braking_window_without_track_features_is_low_where_the_axle_slides():
     # good adhesion's without-track features while braking: no slide, still unknown
     good = slid | {NAMES[0]: _mean(0.0, 0, 0.4, 20.0, 0)[0], NAMES[1]: 2.2}
     assert clf.decide(good, 20.0, braking_mps2=0.4)[3] == "missing"
+
+
+def test_straight_cells_come_only_from_a_straight_calibration(tmp_path):
+    out = tmp_path / "cal.json"
+    with pytest.raises(ConfigError, match="straight-only"):
+        calibrate(out, straight_from=DEFAULT_PATH, progress=lambda s: None)  # has conditions
+    assert not out.exists()

@@ -55,7 +55,13 @@ def test_quick_envelope_json_layout(quick):
             for lv in LEVELS:
                 gap = d["constant_speed"][v][s][lv] - d["speed_change"][v][s][lv]
                 assert d["speed_change_shortfall"][v][s][lv] == pytest.approx(gap, abs=0.011)
-    assert set(d["classification"]) == {"straight", "curve", "braking", "acceleration"}
+    assert set(d["classification"]) == {
+        "straight",
+        "curve",
+        "curve_entered",
+        "braking",
+        "acceleration",
+    }
     for cond in d["classification"].values():
         assert set(cond) == set(CLASSIFIER_CLASSES)
         for r in cond.values():
