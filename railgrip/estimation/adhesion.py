@@ -672,7 +672,8 @@ class AdhesionEstimator:
             offset = float(x_tag[-1] - x_ff[-1])
         excitation = math.sqrt(self._y2.value)
         conditions = None
-        if self._ring.column_range(self._K, self._ring.count) != (0.0, 0.0):
+        curved = self.geometry is not None  # else straight and level: no curve columns
+        if curved and self._ring.column_range(self._K, self._ring.count) != (0.0, 0.0):
             # in a curve the wheelset's steady offset is no excitation: the spread of y
             # about it (the linear model's) over the window
             r = self._ring.column_newest(self._Y, self._ring.count)
@@ -680,8 +681,8 @@ class AdhesionEstimator:
             excitation = float(np.std(r))
         # the calibration follows the window's measured speed and conditions sample by sample
         speeds = self._ring.column_newest(self._V, last)
-        s_lo, s_hi = self._ring.column_range(self._S, last)
-        b_lo, b_hi = self._ring.column_range(self._B, last)
+        s_hi = self._ring.column_range(self._S, last)[1] if curved else 0.0
+        b_hi = self._ring.column_range(self._B, last)[1]
         if s_hi > 0.0 or b_hi > 0.0:
             conditions = {
                 "curve_creepage": self._ring.column_newest(self._S, last),
@@ -726,15 +727,17 @@ class AdhesionEstimator:
         """[m/s^2] the deceleration of each sample, from the measured speed: the speed's
         fall from the previous sample over the time between them, 0 where it rises or holds
         (the Mk.3 coach is a trailer: only braking loads its wheels)."""
-        tp = np.empty(t.shape[0] + 1)
-        vp = np.empty(t.shape[0] + 1)
-        tp[1:], vp[1:] = t, v
         if self._v_prev is None:
-            tp[0], vp[0] = t[0] - 1.0 / self._rate, v[0]
+            t0, v0 = t[0] - 1.0 / self._rate, v[0]
         else:
-            tp[0], vp[0] = self._v_prev
+            t0, v0 = self._v_prev
         self._v_prev = (float(t[-1]), float(v[-1]))
-        return np.maximum(0.0, -np.diff(vp) / np.diff(tp))
+        vp = np.empty(v.shape[0])  # each sample's predecessor
+        tp = np.empty(t.shape[0])
+        vp[0], tp[0] = v0, t0
+        vp[1:], tp[1:] = v[:-1], t[:-1]
+        a = (vp - v) / (t - tp)
+        return np.maximum(a, 0.0, out=a)
 
     def _curving(self, route, x_ff, v, F, M):
         """(path curvature [1/m] or None, creep F [N], creep M [N m]) of the front wheelset

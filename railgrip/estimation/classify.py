@@ -404,7 +404,10 @@ class Classifier:
         vals = []
         for c in CONDITIONS:
             x = conditions.get(c)
-            x = np.zeros(v.shape) if x is None else np.broadcast_to(np.asarray(x, float), v.shape)
+            if x is None:  # absent: 0 throughout, inside every grid
+                vals.append(np.zeros(v.shape))
+                continue
+            x = np.broadcast_to(np.asarray(x, float), v.shape)
             g = self.grids[c]
             if not (np.all(np.isfinite(x)) and x.min() >= -1e-12 and x.max() <= g[-1] * (1 + 1e-9)):
                 return None
