@@ -7,7 +7,10 @@ this order (paper section 5, docs/MODEL.md "Post-processing"):
 
 1. position synchronisation (:class:`railgrip.estimation.sync.OffsetTracker`) of the front
    wheelset's tagged chainage against the stored irregularity, correlating
-   ``direction * y_FF`` with d(x);
+   ``direction * y_FF`` with d(x); in a curve, where that correlation has not acquired,
+   the moment fit over the same search
+   (:func:`railgrip.estimation.sync.acquire_offset_by_moment`), then the moment fit's fine
+   registration;
 2. the grey-box fit with track data (:class:`railgrip.estimation.lsq.GreyBoxWindow`,
    eq. 36-43) on the aligned irregularity ``d_FF = direction * d(x_FF)``: f11, f22;
 3. the friction fit (:mod:`railgrip.estimation.mufit`, beyond the paper): the mu0 whose
@@ -55,7 +58,12 @@ from railgrip.errors import ParameterError, TrackError
 from railgrip.estimation.classify import AdhesionClassifier
 from railgrip.estimation.lsq import AR2Window, GreyBoxWindow, MovingAverage
 from railgrip.estimation.mufit import fit_mu
-from railgrip.estimation.sync import OffsetTracker, fit_offset_line, refine_offset_by_moment
+from railgrip.estimation.sync import (
+    OffsetTracker,
+    acquire_offset_by_moment,
+    fit_offset_line,
+    refine_offset_by_moment,
+)
 from railgrip.physics.params import DEFAULT_SETUP, POLACH, VehicleSetup
 from railgrip.physics.track import GeometryLookup, TrackLookup
 from railgrip.records import UNKNOWN, AdhesionEstimate, CreepEstimate
@@ -348,6 +356,9 @@ class AdhesionEstimator:
         #: answers given so far: the ``seq`` of the next one
         self.answers = 0
         self._saved_sync: dict | None = None
+        #: locks of the fine model acquired by the moment fit in a curve (the coarse
+        #: correlation of y with d not acquired there)
+        self.moment_acquisitions = 0
         #: the conditions (railgrip.estimation.classify.CONDITIONS) of the newest answer's
         #: window sample by sample, as given to the classifier (None: straight, constant speed)
         self.last_conditions: dict[str, np.ndarray] | None = None
@@ -380,6 +391,7 @@ class AdhesionEstimator:
         ):
             self._fine.restore(saved["fine"])
         self._tracker = None
+        self._candidate: float | None = None  # [m] an unconfirmed moment acquisition
         route, track = frame.route, self.track
 
         def d_of_x(x, route=route):  # holds the lookup, not self: no reference cycle, so an
@@ -482,6 +494,12 @@ class AdhesionEstimator:
             offset = self._fine.offset_at(x_tag)
         elif self._tracker.locked:  # acquisition: start from the coarse correlation
             offset = x_tag - self._dirn * self._tracker.aligned(self._dirn * x_tag)
+        elif self.geometry is not None and self._ring.column_range(self._K, rows.shape[0]) != (
+            0.0,
+            0.0,
+        ):
+            self._acquire_by_moment(rows)
+            return
         else:
             return
         sgn = self._dirn
@@ -500,6 +518,39 @@ class AdhesionEstimator:
         self._fit_gain = fit.gain
         self._fine.update(float(np.mean(x_tag)), float(np.mean(offset)) - fit.delta_m, fit)
         self._fit_friction(rows)
+
+    def _acquire_by_moment(self, rows: np.ndarray) -> None:
+        """In a curve, where the coarse correlation of y with d has not acquired, the moment
+        fit over the coarse search (:func:`railgrip.estimation.sync.acquire_offset_by_moment`):
+        a registration confirmed by the next one within the fine gate locks the fine model
+        (two in a row, ``refine_every_s`` apart)."""
+        if rows.shape[0] < self._min_rows:
+            return
+        sgn = self._dirn
+        x_tag = rows[:, self._X]
+        try:
+            fit = acquire_offset_by_moment(
+                x_tag,  # around offset 0, as the coarse acquisition
+                rows[:, self._Y],
+                rows[:, self._PSID],
+                rows[:, self._M],
+                lambda x: sgn * self._d_of_x(x),
+                search_m=self.config.acquire_search_m,
+            )
+        except TrackError:
+            self.track_errors += 1
+            return
+        if not fit.ok:
+            self._candidate = None
+            return
+        offset = -fit.delta_m  # tagged minus true: x_true = x_tag + delta
+        seen, self._candidate = self._candidate, offset
+        if seen is not None and abs(offset - seen) <= self._fine.gate_m:
+            self.moment_acquisitions += 1
+            self._fit_gain = fit.gain
+            self._fine.update(float(np.mean(x_tag)), offset, fit)
+            self._candidate = None
+            self._fit_friction(rows)
 
     def _fit_friction(self, rows: np.ndarray) -> None:
         """Friction fit over the newest ``friction_window_s`` (:mod:`railgrip.estimation.mufit`)."""

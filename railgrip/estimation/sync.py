@@ -714,6 +714,27 @@ def refine_offset_by_moment(
     search_m, grid_m : half-width and step of the search [m]
     min_gain : below this explained fraction the fit is not ``ok``
     """
+    deltas, score, rmm = _moment_scores(x_m, y, psi_dot, M, d_of_x, search_m, grid_m)
+    j = int(np.argmax(score))
+    gain = float(score[j] ** 2 / max(rmm, 1e-300)) if score[j] > 0 else 0.0
+    if 0 < j < deltas.size - 1:
+        a, b, c = score[j - 1], score[j], score[j + 1]
+        den2 = a - 2 * b + c
+        frac = 0.5 * (a - c) / den2 if den2 < 0 else 0.0
+    else:
+        frac = 0.0
+    edge = j in (0, deltas.size - 1)
+    # a wrong-sign (anti-correlated) explanation stronger than the best positive one means
+    # the moment does not follow eq. 37 here: the positive peak would be a side lobe of d
+    wrong_sign = float(-score.min()) > float(score[j])
+    ok = gain >= min_gain and not edge and not wrong_sign
+    return MomentFit(float(deltas[j] + frac * grid_m), gain, bool(ok))
+
+
+def _moment_scores(x_m, y, psi_dot, M, d_of_x, search_m: float, grid_m: float):
+    """(candidate shifts [m], signed score of d at each, |rM|^2): the scan of
+    :func:`refine_offset_by_moment`, whose notes it follows; score^2 / |rM|^2 is the share
+    of the moment's variance beyond [y, psi', 1] that d(x + delta) explains."""
     x_m = np.asarray(x_m, dtype=float)
     if not np.isfinite(x_m).all():
         raise TrackError("fine registration: a chainage is not finite")
@@ -735,20 +756,70 @@ def refine_offset_by_moment(
     rd2 = dd - (dq0 * dq0 + dq1 * dq1 + dq2 * dq2)
     den = np.sqrt(np.maximum(rd2, 0.0)) + 1e-300
     score = num / den  # signed: the coefficient of d must be positive
+    return deltas, score, float(rM @ rM)
+
+
+@dataclass(frozen=True)
+class MomentAcquisition:
+    """Result of :func:`acquire_offset_by_moment`.
+
+    ``delta_m`` [m]: correction to add to the chainage given; ``gain`` [-] as
+    :class:`MomentFit`; ``psr`` [-]: that gain over the largest any shift more than
+    ``lobe_m`` from the peak reaches; ``ok``.
+    """
+
+    delta_m: float
+    gain: float
+    psr: float
+    ok: bool
+
+
+def acquire_offset_by_moment(
+    x_m: np.ndarray,
+    y: np.ndarray,
+    psi_dot: np.ndarray,
+    M: np.ndarray,
+    d_of_x: Callable[[np.ndarray], np.ndarray],
+    *,
+    search_m: float = 60.0,
+    grid_m: float = 0.05,
+    min_gain: float = 0.2,
+    min_psr: float = 2.0,
+    lobe_m: float = 5.0,
+) -> MomentAcquisition:
+    r"""Coarse registration of d(x) by the yaw-moment creep model over a wide search.
+
+    :func:`refine_offset_by_moment`'s criterion over +/- ``search_m``: for the position
+    tags of a train not yet synchronised where the correlation of :math:`y` with :math:`d`
+    (:func:`estimate_offset`) cannot acquire. That is the front wheelset in a curve on low
+    adhesion (docs/NOTES.md "Normal service"): the steady curving creepage saturates the
+    contact, the wheelset is no longer steered by the creep forces, and its displacement
+    follows d only loosely (on the 1500 m / 100 mm curve at 40 m/s, low rail: peak
+    correlation 0.3-0.6, peak-to-sidelobe 1.2-1.7, lag 5.7-10 m varying from window to
+    window, against 0.7-0.8, 1.8-3.5 and 4.4-4.8 m on straight low rail), while the moment,
+    algebraic in the current d (eq. 37), still places d within 2 m.
+
+    The peak is ``ok`` when its gain reaches ``min_gain``, its ratio to the best gain more
+    than ``lobe_m`` away reaches ``min_psr`` (a wrong registration by whole wavelengths of
+    d has a comparable gain elsewhere), it is not at the edge of the search and no
+    anti-correlated shift explains more (as in :func:`refine_offset_by_moment`).
+    """
+    deltas, score, rmm = _moment_scores(x_m, y, psi_dot, M, d_of_x, search_m, grid_m)
     j = int(np.argmax(score))
-    gain = float(score[j] ** 2 / max(rM @ rM, 1e-300)) if score[j] > 0 else 0.0
+    gain_all = np.where(score > 0, score * score, 0.0) / max(rmm, 1e-300)
+    gain = float(gain_all[j])
+    frac = 0.0
     if 0 < j < deltas.size - 1:
         a, b, c = score[j - 1], score[j], score[j + 1]
         den2 = a - 2 * b + c
         frac = 0.5 * (a - c) / den2 if den2 < 0 else 0.0
-    else:
-        frac = 0.0
+    side = gain_all[np.abs(deltas - deltas[j]) > lobe_m]
+    side_max = float(side.max()) if side.size else 0.0
+    psr = gain / side_max if side_max > 0 else math.inf
     edge = j in (0, deltas.size - 1)
-    # a wrong-sign (anti-correlated) explanation stronger than the best positive one means
-    # the moment does not follow eq. 37 here: the positive peak would be a side lobe of d
     wrong_sign = float(-score.min()) > float(score[j])
-    ok = gain >= min_gain and not edge and not wrong_sign
-    return MomentFit(float(deltas[j] + frac * grid_m), gain, bool(ok))
+    ok = gain >= min_gain and psr >= min_psr and not edge and not wrong_sign
+    return MomentAcquisition(float(deltas[j] + frac * grid_m), gain, psr, bool(ok))
 
 
 @numba.njit(cache=True)

@@ -348,3 +348,25 @@ def test_a_standing_train_answers_not_estimating_at_the_streaming_interval():
     assert all(not o.estimating and o.adhesion_class == "unknown" for o in answers)
     assert answers[0].from_m == answers[0].to_m == pytest.approx(300.0 + REACH_M)
     assert answers[0].speed_mps == 0.0 and answers[-1].speed_mps == 20.0
+
+
+#: a curve the train starts in: 1500 m, 100 mm cant at 40 m/s (0.41 m/s^2 cant deficiency),
+#: its entry transition behind the train
+START_CURVE = Curve(from_m=0.0, to_m=1400.0, radius_m=1500.0, cant_m=0.1, transition_m=90.0)
+
+
+def test_a_train_starting_in_a_curve_on_very_low_rail_acquires_the_synchronisation():
+    """On very low rail the curve's steady creepage saturates the front wheelset's contact:
+    its y follows d too loosely for the coarse correlation (it never acquires here), and the
+    moment fit over the coarse search locks the fine model instead, at the odometry offset."""
+    track = with_curves(synthesize("vcurve", 1400.0, seed=23, scale="full"), [START_CURVE])
+    offset = 6.0  # [m] the odometry's
+    sv = _serve(track, SpeedProfile.constant(40.0), 20.0, level="vlow", offset_m=offset)
+    synced = [o for o in sv.answers if o.features["sync_offset_m"] is not None]
+    assert synced, "never synchronised"
+    x_lock = X_START_M + sv.res.s_m[0, round(synced[0].t_ns / 1e7)] + REACH_M
+    assert x_lock - X_START_M < 560.0  # within 14 s of running
+    got = np.array([o.features["sync_offset_m"] for o in synced])
+    # the moment fit's registration, within its gate of the truth
+    assert np.all(np.abs(got - offset) < 1.5), (got.min(), got.max())
+    assert sum(o.features["f22"] is not None for o in sv.answers) >= 20

@@ -15,7 +15,7 @@ test: the returned ``delta_m`` is what to add to the given chainage, x_true = x_
 import numpy as np
 import pytest
 
-from railgrip.estimation.sync import refine_offset_by_moment
+from railgrip.estimation.sync import acquire_offset_by_moment, refine_offset_by_moment
 from railgrip.physics.params import DEFAULT_SETUP
 from railgrip.reproduce.runs import X_START_M, Case, case_track, run_cases
 
@@ -196,3 +196,32 @@ def test_non_finite_chainage_is_a_track_error(windows):
     x[7] = np.nan
     with pytest.raises(TrackError, match="not finite"):
         refine_offset_by_moment(x, w.y, w.psi_dot, w.M, w.track.d_at)
+
+
+@pytest.mark.parametrize("delta", [-47.3, -8.6, 0.0, 21.45, 55.2])
+def test_acquisition_by_moment_finds_an_offset_far_beyond_the_fine_search(windows, delta):
+    w = windows[("paper", 1000)]
+    got = acquire_offset_by_moment(
+        w.x_true - delta, w.y, w.psi_dot, w.M, w.track.d_at, search_m=60.0
+    )
+    assert got.ok and got.gain > 0.99 and got.psr > 2.0
+    assert got.delta_m == pytest.approx(delta, abs=0.03)
+    # the fine search cannot reach it: its peak sits elsewhere or on its edge
+    fine = refine_offset_by_moment(w.x_true - delta, w.y, w.psi_dot, w.M, w.track.d_at)
+    assert delta == 0.0 or not (fine.ok and abs(fine.delta_m - delta) < 0.5)
+
+
+def test_acquisition_by_moment_refuses_a_periodic_track():
+    # d a pure 12 m sinusoid: every whole wavelength explains M as well, no distinct peak
+    x = np.linspace(300.0, 500.0, WINDOW)
+    rng = np.random.default_rng(3)
+    y = 1e-3 * rng.standard_normal(x.size)
+    psi_dot = 1e-2 * rng.standard_normal(x.size)
+
+    def d(u):
+        return 1e-3 * np.sin(2 * np.pi * np.asarray(u) / 12.0)
+
+    M = 1e6 * (d(x + 2.0) - y)
+    got = acquire_offset_by_moment(x, y, psi_dot, M, d, search_m=60.0)
+    assert got.gain > 0.99  # explained, but not uniquely
+    assert got.psr == pytest.approx(1.0, abs=0.05) and not got.ok
