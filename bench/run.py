@@ -26,6 +26,7 @@ BENCHES = [
     "bench.bench_lsq",
     "bench.bench_shards",
     "bench.bench_pipeline",
+    "bench.bench_scale",
     "bench.bench_picture",
     "bench.bench_web",
 ]
