@@ -127,6 +127,50 @@ _STOP = object()
 _WAKE = object()
 _CALL = object()
 _MAX_PENDING_QUERIES = 1000
+
+
+class _Intake:
+    """The worker's input queue: a :class:`queue.SimpleQueue` (C; no condition variable and
+    no lock allocated per wait, as :class:`queue.Queue` has) bounded by a count of the items
+    in it, kept under a lock. ``put_nowait`` raises :class:`queue.Full` at ``maxsize`` items;
+    ``put`` retries for up to ``timeout`` [s]; ``get`` raises :class:`queue.Empty`."""
+
+    __slots__ = ("_q", "_n", "_lock", "maxsize")
+
+    def __init__(self, maxsize: int):
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._n = 0
+        self._lock = threading.Lock()
+        self.maxsize = maxsize
+
+    def qsize(self) -> int:
+        return self._n
+
+    def put_nowait(self, item: Any) -> None:
+        with self._lock:
+            if self._n >= self.maxsize:
+                raise queue.Full
+            self._n += 1
+            self._q.put(item)
+
+    def put(self, item: Any, timeout: float) -> None:
+        end = time.monotonic() + timeout
+        while True:
+            try:
+                self.put_nowait(item)
+                return
+            except queue.Full:
+                if time.monotonic() >= end:
+                    raise
+                time.sleep(0.001)
+
+    def get(self, timeout: float) -> Any:
+        item = self._q.get(timeout=timeout)
+        with self._lock:
+            self._n -= 1
+        return item
+
+
 _NAME_RE = re.compile(r"[A-Za-z0-9_.-]+")
 #: the largest counter published (railgrip.records.INT_MAX, a signed 64-bit word): counters
 #: saturate there, so the stats always encode
@@ -848,7 +892,7 @@ class Service:
             max_streams=self._max_streams,
             idle_s=self._idle_s,
         )
-        self._q: queue.Queue = queue.Queue(maxsize=self.queue_size)
+        self._q = _Intake(self.queue_size)
         self._queued_bytes, self._bytes_lock = 0, threading.Lock()
         self.engine.queue_depth = self._q.qsize
         if hasattr(bus, "_publishers"):  # a railgrip Bus: its declared publishers

@@ -152,11 +152,31 @@ class TrainKey(NamedTuple):
     stream: str
 
 
+#: train keys already split (the services split one per message): key -> parts, cleared
+#: when it reaches _PARSED_MAX (10 000 ids of a hostile burst cost one refill, no growth)
+_PARSED: dict[str, TrainKey] = {}
+_PARSED_MAX = 20_000
+
+
 def parse_train_key(key: str) -> TrainKey:
     """Split ``railgrip/<fleet>/train/<train>/<stream>`` into its parts.
 
-    Raises MessageError("bad_key", ...) for anything else (including wildcards).
+    Raises MessageError("bad_key", ...) for anything else (including wildcards). A key split
+    before is answered from a table (a dict lookup in place of the checks of each part).
     """
+    if type(key) is str:
+        tk = _PARSED.get(key)
+        if tk is not None:
+            return tk
+    tk = _parse_train_key(key)
+    if type(key) is str:
+        if len(_PARSED) >= _PARSED_MAX:
+            _PARSED.clear()
+        _PARSED[key] = tk
+    return tk
+
+
+def _parse_train_key(key: str) -> TrainKey:
     parts = key.split("/") if isinstance(key, str) else []
     if len(parts) != 5 or parts[0] != PREFIX or parts[2] != "train":
         raise MessageError(
