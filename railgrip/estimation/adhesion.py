@@ -269,6 +269,7 @@ class _FineTracker:
     gate_m = 1.5
     max_misses = 5
     history_m = 400.0
+    min_gain = 0.2  # refine_offset_by_moment's default: below it a fit carries no registration
 
     def __init__(self, config: EstimatorConfig):
         self.locked = False
@@ -279,8 +280,10 @@ class _FineTracker:
     def offset_at(self, x_tag):
         return self.a + self.b * (np.asarray(x_tag, dtype=float) - self.x_ref)
 
-    def update(self, x_c: float, offset: float, fit) -> None:
+    def update(self, x_c: float, offset: float, fit, *, coast: bool = False) -> None:
         if not fit.ok:
+            if coast and self.locked and fit.gain < self.min_gain and self._near(x_c):
+                return  # no information (a saturated contact): the model carries on
             self._miss()
             return
         if self.locked and abs(offset - float(self.offset_at(x_c))) > self.gate_m:
@@ -293,6 +296,10 @@ class _FineTracker:
         x, o, w = (np.array(v) for v in zip(*self.hist, strict=True))
         self.x_ref = x_c
         self.a, self.b = fit_offset_line(x - x_c, o, w, self.b, 50.0)
+
+    def _near(self, x_c: float) -> bool:
+        """Within ``history_m`` of the newest accepted measurement."""
+        return bool(self.hist) and abs(x_c - self.hist[-1][0]) <= self.history_m
 
     def to_dict(self) -> dict:
         """The offset model and its measurements, JSON-serialisable (see ``restore``)."""
@@ -416,19 +423,47 @@ class AdhesionEstimator:
         the train is slower than ``min_speed_mps``."""
         w, a, min_rows = self._w, self._a, self._min_rows
         self._ar2 = AR2Window(self._rate, w, a, min_rows=min_rows)
-        # the regressors' 1/V terms follow the measured speed sample by sample
-        self._grey = GreyBoxWindow.from_setup(
-            self.setup,
-            window=w,
-            average=a,
-            min_rows=min_rows,
-            speed_normalised=True,
-            min_speed=self.config.min_speed_mps,
-        )
+        self._grey = self._new_grey()
         self._y2 = MovingAverage(w)
         self._ring = _Ring(w, self._NCOL)
         self._fit_gain: float | None = None
         self._mu = None
+
+    def _new_grey(self) -> GreyBoxWindow:
+        # the regressors' 1/V terms follow the measured speed sample by sample
+        return GreyBoxWindow.from_setup(
+            self.setup,
+            window=self._w,
+            average=self._a,
+            min_rows=self._min_rows,
+            speed_normalised=True,
+            min_speed=self.config.min_speed_mps,
+        )
+
+    def _replay_grey(self, rows: np.ndarray) -> None:
+        """The grey-box window refilled from the rows held (as :meth:`push` fills it), at
+        the registration just acquired: the window need not wait ``window_s`` for new data."""
+        rows = rows[: rows.shape[0] - self._frame_rows]  # the newest frame's: push adds them
+        if rows.shape[0] == 0:
+            return
+        x_ff = self._aligned(rows[:, self._X])
+        try:
+            d = self._dirn * self.track(self._route, x_ff)
+        except TrackError:
+            self.track_errors += 1
+            return
+        v, y = rows[:, self._V], rows[:, self._Y]
+        self._grey = self._new_grey()
+        self._grey.push(
+            rows[:, self._F] + self._Kgy * rows[:, self._Y0],
+            rows[:, self._M],
+            y,
+            rows[:, self._YD],
+            rows[:, self._PSI],
+            rows[:, self._PSID] + v * rows[:, self._K],
+            d,
+            v,
+        )
 
     def reset(self) -> None:
         """Forget everything (a new journey, or after a long gap)."""
@@ -516,7 +551,15 @@ class AdhesionEstimator:
             self.track_errors += 1
             return
         self._fit_gain = fit.gain
-        self._fine.update(float(np.mean(x_tag)), float(np.mean(offset)) - fit.delta_m, fit)
+        # in a curve the saturated contact can leave d nothing to explain for hundreds of
+        # metres (low rail entering a curve): such fits are no evidence against the model
+        curved = self.geometry is not None and self._ring.column_range(self._K, rows.shape[0]) != (
+            0.0,
+            0.0,
+        )
+        self._fine.update(
+            float(np.mean(x_tag)), float(np.mean(offset)) - fit.delta_m, fit, coast=curved
+        )
         self._fit_friction(rows)
 
     def _acquire_by_moment(self, rows: np.ndarray) -> None:
@@ -550,6 +593,7 @@ class AdhesionEstimator:
             self._fit_gain = fit.gain
             self._fine.update(float(np.mean(x_tag)), offset, fit)
             self._candidate = None
+            self._replay_grey(rows)
             self._fit_friction(rows)
 
     def _fit_friction(self, rows: np.ndarray) -> None:
@@ -668,6 +712,7 @@ class AdhesionEstimator:
         rows[:, self._S] = s0
         rows[:, self._B] = self._braking(t, v)
         self._ring.push(rows)
+        self._frame_rows = m
         ar = self._ar2.push(M, gap=gap)
         self._y2.push_many(y * y)
         if self._fine is not None:
