@@ -33,6 +33,15 @@ def configure(parser) -> None:
         "instead of simulating them again",
     )
     parser.add_argument(
+        "--missing-from",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="keep this calibration's cells bit for bit and simulate only the braking-in-a-"
+        "curve runs of the condition planes it does not calibrate, merged in",
+    )
+    parser.add_argument("--jobs", type=int, default=1, metavar="J", help="worker processes")
+    parser.add_argument(
         "--straight-only",
         action="store_true",
         help="the straight constant-speed cells only (no curve and braking cells)",
@@ -47,6 +56,8 @@ def run(args) -> int:
         progress=lambda s: print(s, file=sys.stderr, flush=True),
         straight_from=args.straight_from,
         conditions=not args.straight_only,
+        missing_from=args.missing_from,
+        jobs=args.jobs,
     )
     print(f"use it with: railgrip lsq --calibration {args.out}")
     return 0

@@ -26,6 +26,7 @@ import numpy as np
 from railgrip.errors import ConfigError
 from railgrip.estimation.chain import OPERATIONAL_NOISE, make_estimator, operational_filter
 from railgrip.estimation.classify import (
+    CONDITIONS,
     FEATURE_SETS,
     feature_vector,
     fit_calibration,
@@ -167,15 +168,31 @@ def simulate_cases(
 
 
 def calibrate(
-    out: Path, *, progress=print, straight_from: Path | None = None, conditions: bool = True
+    out: Path,
+    *,
+    progress=print,
+    straight_from: Path | None = None,
+    conditions: bool = True,
+    missing_from: Path | None = None,
+    jobs: int = 1,
 ) -> dict:
     """Run the calibration and write the calibration file; return the document.
 
     ``straight_from``: take the straight, constant-speed cells (the (0, 0) condition) from
     that calibration file instead of simulating them (they are what this function makes of
     the same seeds: the straight runs do not depend on the conditions); ``conditions``:
-    add the curve and braking cells (:func:`calibrate_conditions`)."""
+    add the curve and braking cells (:func:`calibrate_conditions`); ``missing_from``: a
+    format-3 calibration kept bit for bit but for its planes no class calibrates
+    (:func:`missing_planes`), which must be braking in a curve: only those runs
+    (:func:`is_curve_braking`) are simulated and their planes merged in
+    (:func:`merge_planes`); ``jobs``: worker processes of the condition runs."""
     t0 = time.perf_counter()
+    if missing_from is not None:
+        doc = _fill_missing(Path(missing_from), progress, jobs)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(doc, indent=1) + "\n")
+        progress(f"calibration written to {out} in {time.perf_counter() - t0:.0f} s")
+        return doc
     if straight_from is not None:
         doc = json.loads(Path(straight_from).read_text())
         if doc.get("conditions"):
@@ -187,12 +204,46 @@ def calibrate(
     else:
         doc = _calibrate_straight(progress, t0)
     if conditions:
-        doc = calibrate_conditions(doc, progress=progress)
+        doc = calibrate_conditions(doc, progress=progress, jobs=jobs)
         doc["meta"]["straight_from"] = None if straight_from is None else Path(straight_from).name
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=1) + "\n")
     progress(f"calibration written to {out} in {time.perf_counter() - t0:.0f} s")
     return doc
+
+
+def _fill_missing(path: Path, progress, jobs: int) -> dict:
+    """``path``'s calibration with its braking-in-a-curve planes calibrated (see
+    :func:`calibrate`)."""
+    doc = json.loads(path.read_text())
+    if not doc.get("conditions"):
+        raise ConfigError(f"{path} has no condition cells: --missing-from takes a format-3 file")
+    if list(doc["conditions"][CONDITIONS[0]]) != list(CURVE_CREEPAGE) or list(
+        doc["conditions"][CONDITIONS[1]]
+    ) != list(BRAKING_MPS2):
+        raise ConfigError(f"{path}: its condition nodes are not this calibration's")
+    planes = missing_planes(doc)
+    if not planes:
+        raise ConfigError(f"{path}: every condition plane is calibrated, nothing to fill")
+    other = [p for p in planes if not (p[0] > 0 and p[1] > 0)]
+    if other:
+        raise ConfigError(
+            f"{path}: planes {other} are not calibrated and are not braking in a curve: "
+            "run the whole calibration"
+        )
+    progress(f"calibrate: keeping {path}, filling planes {planes} (braking in a curve)")
+    t0 = time.perf_counter()
+    new = calibrate_conditions(doc, progress=progress, jobs=jobs, select=is_curve_braking)
+    out = merge_planes(doc, new, planes)
+    n_runs = sum(is_curve_braking(c) for c, _, _ in condition_cases())
+    out["meta"].setdefault("conditions", {})["curve_braking"] = {
+        "planes": [list(p) for p in planes],
+        "ref_speed_mps": CURVE_BRAKE_REF_MPS,
+        "runs": n_runs,
+        "seconds": round(time.perf_counter() - t0, 1),
+        "jobs": jobs,
+    }
+    return out
 
 
 def _calibrate_straight(progress, t0: float) -> dict:
@@ -273,6 +324,9 @@ CURVE_TRANSITION_M = 80.0  # [m]
 #: [m/s] braking runs: at the top of the envelope for BRAKE_HOLD_S (the synchronisation
 #: locks), then braking at each node of BRAKING_MPS2 to BRAKE_TO_MPS
 BRAKE_FROM_MPS, BRAKE_TO_MPS, BRAKE_HOLD_S = 45.0, 5.0, 20.0
+#: [m/s] speed at which a braking-in-a-curve run's radius asks its creepage node: the
+#: speed it enters the curve at (the radii of the 45 m/s constant curves)
+CURVE_BRAKE_REF_MPS = BRAKE_FROM_MPS
 #: effective number of windows (sum of weights)^2 / sum of squares a class needs in a cell
 #: at every scale; fewer (e.g. a class whose axle slides there: no features) and the class
 #: takes no part in windows weighted on that cell
@@ -308,7 +362,8 @@ CONDITION_SEEDS = TRAIN_SEEDS[:3]
 def condition_cases(seeds=CONDITION_SEEDS, scales=SCALES) -> list[tuple[Case, float, float]]:
     """(case, duration [s], settle [s]) of the condition cells' runs: constant curves at
     every node of CURVE_CREEPAGE above 0, speed of CURVE_SPEEDS and cant of CURVE_CANTS_M;
-    braking on straight track at every node of BRAKING_MPS2 above 0."""
+    braking on straight track at every node of BRAKING_MPS2 above 0; braking at those
+    nodes in constant curves at every node of CURVE_CREEPAGE above 0 and cant."""
     from railgrip.estimation.adhesion import CurvingBias
     from railgrip.physics.profile import SpeedProfile
     from railgrip.physics.track import Curve
@@ -345,6 +400,85 @@ def condition_cases(seeds=CONDITION_SEEDS, scales=SCALES) -> list[tuple[Case, fl
             for lv in LEVELS
             for sd in seeds
         ]
+    # braking in a curve: the braking runs' profile in a constant curve entered on the
+    # straight at BRAKE_FROM_MPS after CURVE_LEAD_S, its radius solved for each node and
+    # cant at CURVE_BRAKE_REF_MPS (the creepage follows the speed as the train brakes)
+    for a in BRAKING_MPS2[1:]:
+        prof = SpeedProfile.ramp(
+            BRAKE_FROM_MPS,
+            BRAKE_TO_MPS,
+            a,
+            t_start_s=BRAKE_HOLD_S,
+            s0_m=BRAKE_FROM_MPS * BRAKE_HOLD_S,
+        )
+        dur = BRAKE_HOLD_S + (BRAKE_FROM_MPS - BRAKE_TO_MPS) / a
+        for s0 in CURVE_CREEPAGE[1:]:
+            for h in CURVE_CANTS_M:
+                r = curve_radius_m(s0, h, CURVE_BRAKE_REF_MPS, bias)
+                if r is None:
+                    continue
+                start = X_START_M + BRAKE_FROM_MPS * CURVE_LEAD_S + DEFAULT_REACH_M
+                end = X_START_M + float(prof.at(dur)[0]) + 99.0
+                cv = (Curve(start, end, r, h, CURVE_TRANSITION_M),)
+                out += [
+                    (Case(sc, lv, seed=sd, profile=prof, curves=cv), dur, SETTLE_S)
+                    for sc in scales
+                    for lv in LEVELS
+                    for sd in seeds
+                ]
+    return out
+
+
+def is_curve_braking(case: Case) -> bool:
+    """A condition run braking in a curve (its windows fill the cells of curve creepage
+    and braking both above 0)."""
+    return case.profile is not None and bool(case.curves)
+
+
+def missing_planes(doc: dict) -> list[tuple[int, int]]:
+    """(curve creepage index, braking index) of the condition planes of a format-3
+    calibration that no class of any feature set calibrates at any speed."""
+    nc, nb = len(doc["conditions"][CONDITIONS[0]]), len(doc["conditions"][CONDITIONS[1]])
+    out = []
+    for ic in range(nc):
+        for ib in range(nb):
+            if all(
+                m is None
+                for s in doc["sets"].values()
+                for c in s["classes"].values()
+                for m in c["mean"][ic][ib]
+            ):
+                out.append((ic, ib))
+    return out
+
+
+def merge_planes(existing: dict, new: dict, planes: Iterable[tuple[int, int]]) -> dict:
+    """``existing`` (format 3) with the condition planes ``planes`` (curve creepage index,
+    braking index) taken from ``new`` (the same grid): excitation, every class's mean and
+    covariance, their effective windows. Everything else is ``existing``'s as it is."""
+    import copy
+
+    planes = [tuple(p) for p in planes]
+    for k in ("format", "speeds_mps", "conditions"):
+        if existing[k] != new[k]:
+            raise ConfigError(f"calibrations to merge differ in {k!r}")
+    out = copy.deepcopy(existing)
+    for ic, ib in planes:
+        out["excitation_m"][ic][ib] = copy.deepcopy(new["excitation_m"][ic][ib])
+        for fs, s in out["sets"].items():
+            for c, cl in s["classes"].items():
+                src = new["sets"][fs]["classes"][c]
+                cl["mean"][ic][ib] = copy.deepcopy(src["mean"][ic][ib])
+                cl["cov"][ic][ib] = copy.deepcopy(src["cov"][ic][ib])
+    ew_new = new.get("meta", {}).get("conditions", {}).get("effective_windows", {})
+    ew = out.get("meta", {}).get("conditions", {}).get("effective_windows")
+    if ew is not None:
+        keys = {f"{ic},{ib},{iv}" for ic, ib in planes for iv in range(len(out["speeds_mps"]))}
+        for fs, per in ew_new.items():
+            for c, cells in per.items():
+                for k, v in cells.items():
+                    if k in keys:
+                        ew.setdefault(fs, {}).setdefault(c, {})[k] = v
     return out
 
 
@@ -365,21 +499,69 @@ def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
     return float(x[i][np.searchsorted(c, 0.5 * c[-1])])
 
 
-def calibrate_conditions(straight: dict, *, progress=print, seeds=CONDITION_SEEDS) -> dict:
+def _condition_group(job) -> tuple[list, dict]:
+    """One group of condition runs (same duration, speed and curves): simulated and
+    processed; per scale its windows' (excitation, cell indices, weights) and per feature
+    set, class and scale their (features, cell indices, weights)."""
+    from railgrip.estimation.classify import _cell_weights
+
+    gi, dur, settle, batch, speeds = job
+    cg, bg = np.array(CURVE_CREEPAGE), np.array(BRAKING_MPS2)
+    nv = speeds.size
+    acc = {fs: {c: [[] for _ in SCALES] for c in CLASSIFIER_CLASSES} for fs in FEATURE_SETS}
+    exc_acc = [[] for _ in SCALES]
+    w = np.empty(cg.size * bg.size * nv)
+    runs, offsets = simulate_cases(batch, rng_seed=1000 + gi, duration=dur)
+    for pr in process(runs, offsets=offsets, duration_s=dur, keep_conditions=True):
+        cls = LEVEL_CLASS[pr.case.level]
+        j = SCALES.index(pr.case.scale)
+        for o, cond in zip(pr.results, pr.conditions, strict=True):
+            if o.t_ns / 1e9 < settle or o.features.get("excitation_m") is None:
+                continue
+            if "curve_creepage" not in cond:  # straight, constant speed
+                continue
+            V = np.asarray(cond["speed_mps"], dtype=float)
+            C = np.minimum(cond["curve_creepage"], cg[-1])
+            B = np.minimum(cond["braking_mps2"], bg[-1])
+            if V.min() < speeds[0] or V.max() > speeds[-1]:
+                continue
+            _cell_weights(cg, bg, speeds, np.ascontiguousarray(C), np.ascontiguousarray(B), V, w)
+            idx = np.flatnonzero(w > 0.0)
+            idx = idx[idx >= nv]  # the (0, 0) condition stays the straight runs'
+            if idx.size == 0:
+                continue
+            wi = w[idx].copy()
+            exc_acc[j].append((o.features["excitation_m"], idx, wi))
+            for fs, names in FEATURE_SETS.items():
+                phi = feature_vector(o.features, names)
+                if phi is not None:
+                    acc[fs][cls][j].append((phi, idx, wi))
+    return exc_acc, acc
+
+
+def calibrate_conditions(
+    straight: dict,
+    *,
+    progress=print,
+    seeds=CONDITION_SEEDS,
+    jobs: int = 1,
+    select=None,
+) -> dict:
     """The calibration ``straight`` (format 2 or 3: its (0, 0) condition is kept as it is)
     with the condition cells of CURVE_CREEPAGE x BRAKING_MPS2 x its speeds fitted to the
     windows of :func:`condition_cases`: each window adds its features to every cell with
     its interpolation weight there (the mean over its samples, as the classifier weighs
     cells), so that a cell's Gaussian is the weighted mean and covariance of the windows
     around it. Cells without enough windows of a class (MIN_EFFECTIVE_WINDOWS) are None
-    for that class."""
-    from railgrip.estimation.classify import CONDITIONS, FORMAT, _cell_weights
+    for that class. ``jobs``: worker processes over the run groups; ``select``: a predicate
+    on a case, only the groups it holds for run (each group keeps its noise seed, so a
+    selected group's windows are those of the full calibration)."""
+    from railgrip.estimation.classify import FORMAT
 
     t0 = time.perf_counter()
     speeds = np.array(straight["speeds_mps"], dtype=float)
     cg, bg = np.array(CURVE_CREEPAGE), np.array(BRAKING_MPS2)
     nc, nb, nv, ne = cg.size, bg.size, speeds.size, len(SCALES)
-    n_cells = nc * nb * nv
     # per feature set, class, scale: lists of (phi, cell indices, weights)
     acc = {fs: {c: [[] for _ in SCALES] for c in CLASSIFIER_CLASSES} for fs in FEATURE_SETS}
     exc_acc = [[] for _ in SCALES]  # (excitation, cell indices, weights)
@@ -389,39 +571,34 @@ def calibrate_conditions(straight: dict, *, progress=print, seeds=CONDITION_SEED
         groups.setdefault(
             (dur, settle, case.speed_mps if case.profile is None else -1, case.curves), []
         ).append(case)
-    w = np.empty(n_cells)
-    for gi, ((dur, settle, _, _), batch) in enumerate(groups.items()):
-        runs, offsets = simulate_cases(batch, rng_seed=1000 + gi, duration=dur)
-        for pr in process(runs, offsets=offsets, duration_s=dur, keep_conditions=True):
-            cls = LEVEL_CLASS[pr.case.level]
-            j = SCALES.index(pr.case.scale)
-            for o, cond in zip(pr.results, pr.conditions, strict=True):
-                if o.t_ns / 1e9 < settle or o.features.get("excitation_m") is None:
-                    continue
-                if "curve_creepage" not in cond:  # straight, constant speed
-                    continue
-                V = np.asarray(cond["speed_mps"], dtype=float)
-                C = np.minimum(cond["curve_creepage"], cg[-1])
-                B = np.minimum(cond["braking_mps2"], bg[-1])
-                if V.min() < speeds[0] or V.max() > speeds[-1]:
-                    continue
-                _cell_weights(
-                    cg, bg, speeds, np.ascontiguousarray(C), np.ascontiguousarray(B), V, w
-                )
-                idx = np.flatnonzero(w > 0.0)
-                idx = idx[idx >= nv]  # the (0, 0) condition stays the straight runs'
-                if idx.size == 0:
-                    continue
-                wi = w[idx].copy()
-                exc_acc[j].append((o.features["excitation_m"], idx, wi))
-                for fs, names in FEATURE_SETS.items():
-                    phi = feature_vector(o.features, names)
-                    if phi is not None:
-                        acc[fs][cls][j].append((phi, idx, wi))
+    todo = [
+        (gi, dur, settle, batch, speeds)
+        for gi, ((dur, settle, _, _), batch) in enumerate(groups.items())
+        if select is None or select(batch[0])
+    ]
+    progress(f"calibrate conditions: {len(todo)} groups, {sum(len(t[3]) for t in todo)} runs")
+
+    def merge(result, k):
+        e, a = result
+        for j in range(ne):
+            exc_acc[j] += e[j]
+            for fs in FEATURE_SETS:
+                for c in CLASSIFIER_CLASSES:
+                    acc[fs][c][j] += a[fs][c][j]
         progress(
-            f"calibrate conditions: group {gi + 1}/{len(groups)} done "
+            f"calibrate conditions: group {k + 1}/{len(todo)} done "
             f"({time.perf_counter() - t0:.0f} s)"
         )
+
+    if jobs <= 1:
+        for k, job in enumerate(todo):
+            merge(_condition_group(job), k)
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=jobs) as ex:
+            for k, result in enumerate(ex.map(_condition_group, todo)):
+                merge(result, k)
 
     def per_cell(items):
         """cell -> (rows, weights)."""

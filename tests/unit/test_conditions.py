@@ -10,6 +10,7 @@ statistics against numpy's weighted covariance.
 """
 
 import copy
+import json
 
 import numpy as np
 import pytest
@@ -21,7 +22,21 @@ from railgrip.estimation.classify import CONDITIONS, DEFAULT_PATH, FORMAT, Class
 from railgrip.physics.params import DEFAULT_SETUP
 from railgrip.physics.vehicle import WHEELSET_DOF, linear_curving_steady_state
 from railgrip.records import CreepEstimate
-from railgrip.reproduce.calibration import _weighted_stats, calibrate, curve_radius_m
+from railgrip.reproduce.calibration import (
+    BRAKE_FROM_MPS,
+    BRAKE_HOLD_S,
+    BRAKING_MPS2,
+    CONDITION_SEEDS,
+    CURVE_CREEPAGE,
+    SCALES,
+    _weighted_stats,
+    calibrate,
+    condition_cases,
+    curve_radius_m,
+    is_curve_braking,
+    merge_planes,
+    missing_planes,
+)
 
 NAMES = ("pole_freq_hz_avg", "pole_damping_avg")
 SPEEDS = np.array([10.0, 20.0, 30.0])
@@ -245,3 +260,98 @@ def test_straight_cells_come_only_from_a_straight_calibration(tmp_path):
     with pytest.raises(ConfigError, match="straight-only"):
         calibrate(out, straight_from=DEFAULT_PATH, progress=lambda s: None)  # has conditions
     assert not out.exists()
+
+
+def _blank_curve_braking(doc):
+    """``doc`` with its braking-in-a-curve planes uncalibrated (as no runs would leave them)."""
+    out = copy.deepcopy(doc)
+    for ic in range(1, len(CURVE_CREEPAGE)):
+        for ib in range(1, len(BRAKING_MPS2)):
+            out["excitation_m"][ic][ib] = [None] * len(doc["speeds_mps"])
+            for s in out["sets"].values():
+                for c in s["classes"].values():
+                    c["mean"][ic][ib] = [None] * len(doc["speeds_mps"])
+                    c["cov"][ic][ib] = [None] * len(doc["speeds_mps"])
+    return out
+
+
+def _shift(x):
+    """Every number of a nested list plus one."""
+    if isinstance(x, list):
+        return [_shift(v) for v in x]
+    return None if x is None else x + 1.0
+
+
+def test_merge_fills_only_the_missing_planes_and_keeps_every_other_cell_bit_for_bit():
+    shipped = json.loads(DEFAULT_PATH.read_text())
+    existing = _blank_curve_braking(shipped)
+    planes = missing_planes(existing)
+    assert planes == [(ic, ib) for ic in (1, 2, 3) for ib in (1, 2)]
+    # a recalibration whose every cell differs from the existing one's
+    new = copy.deepcopy(shipped)
+    for s in new["sets"].values():
+        for c in s["classes"].values():
+            c["mean"] = _shift(c["mean"])
+            for ic, ib in planes:  # the curve's cells at constant speed, shifted
+                c["mean"][ic][ib] = _shift(c["mean"][ic][0])
+                c["cov"][ic][ib] = c["cov"][ic][0]
+    for ic, ib in planes:
+        new["excitation_m"][ic][ib] = _shift(new["excitation_m"][ic][0])
+    merged = merge_planes(existing, new, planes)
+    assert missing_planes(merged) == []
+    nc, nb = len(CURVE_CREEPAGE), len(BRAKING_MPS2)
+    for ic in range(nc):
+        for ib in range(nb):
+            src = new if (ic, ib) in planes else existing
+            assert json.dumps(merged["excitation_m"][ic][ib]) == json.dumps(
+                src["excitation_m"][ic][ib]
+            )
+            for fs, s in merged["sets"].items():
+                for c, cl in s["classes"].items():
+                    for k in ("mean", "cov"):
+                        got = json.dumps(cl[k][ic][ib])
+                        assert got == json.dumps(src["sets"][fs]["classes"][c][k][ic][ib])
+    with pytest.raises(ConfigError, match="speeds_mps"):
+        merge_planes(existing, {**new, "speeds_mps": new["speeds_mps"][:-1]}, planes)
+    # everything outside the planes is the existing file's, serialised byte for byte
+    strip = _blank_curve_braking(merged)
+    strip["meta"] = existing["meta"] = None
+    assert json.dumps(strip, indent=1) == json.dumps(existing, indent=1)
+
+
+def test_missing_from_fills_only_braking_in_a_curve(tmp_path):
+    shipped = json.loads(DEFAULT_PATH.read_text())
+    out = tmp_path / "cal.json"
+    src = tmp_path / "src.json"
+    # a straight-running plane uncalibrated: not what the braking-in-a-curve runs fill
+    doc = _blank_curve_braking(shipped)
+    for s in doc["sets"].values():
+        for c in s["classes"].values():
+            c["mean"][2][0] = [None] * len(doc["speeds_mps"])
+    src.write_text(json.dumps(doc))
+    with pytest.raises(ConfigError, match=r"\(2, 0\)"):
+        calibrate(out, missing_from=src, progress=lambda s: None)
+    full = copy.deepcopy(shipped)
+    for ic in range(1, len(CURVE_CREEPAGE)):
+        for ib in range(1, len(BRAKING_MPS2)):
+            full["sets"]["with_track"]["classes"]["good"]["mean"][ic][ib] = [0.0]
+    src.write_text(json.dumps(full))
+    with pytest.raises(ConfigError, match="nothing to fill"):
+        calibrate(out, missing_from=src, progress=lambda s: None)
+    assert not out.exists()
+
+
+def test_braking_in_a_curve_runs_enter_at_their_node():
+    bias = CurvingBias()
+    runs = [c for c, _, _ in condition_cases() if is_curve_braking(c)]
+    # 2 decelerations x 5 (node, cant) pairs (150 mm cannot ask 0.6e-3 at 45 m/s) x 36
+    assert len(runs) == 2 * 5 * len(SCALES) * 4 * len(CONDITION_SEEDS)
+    nodes = set()
+    for c in runs:
+        (cv,) = c.curves
+        s = float(bias.creepage(np.array([1.0 / cv.radius_m]), cv.cant_m, BRAKE_FROM_MPS)[0])
+        node = min(CURVE_CREEPAGE[1:], key=lambda n: abs(n - s))
+        assert s == pytest.approx(node, rel=2e-3)
+        nodes.add((node, cv.cant_m, c.profile.at(BRAKE_HOLD_S + 10.0)[1]))
+    # both decelerations at every node: the speed 10 s into the braking
+    assert {round(v, 6) for _, _, v in nodes} == {41.0, 37.0}
