@@ -715,20 +715,27 @@ def refine_offset_by_moment(
     min_gain : below this explained fraction the fit is not ``ok``
     """
     deltas, score, rmm = _moment_scores(x_m, y, psi_dot, M, d_of_x, search_m, grid_m)
+    j, delta, gain_all, usable = _moment_peak(deltas, score, rmm, grid_m)
+    gain = float(gain_all[j])
+    ok = gain >= min_gain and usable
+    return MomentFit(delta, gain, bool(ok))
+
+
+def _moment_peak(deltas, score, rmm: float, grid_m: float):
+    """(index of the peak, its shift refined by a parabola [m], the gain of every shift,
+    usable) of a :func:`_moment_scores` scan; ``usable``: the peak is not at the edge of the
+    search and no anti-correlated shift explains more (then the moment does not follow
+    eq. 37 here and the positive peak would be a side lobe of d)."""
     j = int(np.argmax(score))
-    gain = float(score[j] ** 2 / max(rmm, 1e-300)) if score[j] > 0 else 0.0
+    gain_all = np.where(score > 0, score * score, 0.0) / max(rmm, 1e-300)
+    frac = 0.0
     if 0 < j < deltas.size - 1:
         a, b, c = score[j - 1], score[j], score[j + 1]
         den2 = a - 2 * b + c
         frac = 0.5 * (a - c) / den2 if den2 < 0 else 0.0
-    else:
-        frac = 0.0
     edge = j in (0, deltas.size - 1)
-    # a wrong-sign (anti-correlated) explanation stronger than the best positive one means
-    # the moment does not follow eq. 37 here: the positive peak would be a side lobe of d
     wrong_sign = float(-score.min()) > float(score[j])
-    ok = gain >= min_gain and not edge and not wrong_sign
-    return MomentFit(float(deltas[j] + frac * grid_m), gain, bool(ok))
+    return j, float(deltas[j] + frac * grid_m), gain_all, not edge and not wrong_sign
 
 
 def _moment_scores(x_m, y, psi_dot, M, d_of_x, search_m: float, grid_m: float):
@@ -805,21 +812,13 @@ def acquire_offset_by_moment(
     anti-correlated shift explains more (as in :func:`refine_offset_by_moment`).
     """
     deltas, score, rmm = _moment_scores(x_m, y, psi_dot, M, d_of_x, search_m, grid_m)
-    j = int(np.argmax(score))
-    gain_all = np.where(score > 0, score * score, 0.0) / max(rmm, 1e-300)
+    j, delta, gain_all, usable = _moment_peak(deltas, score, rmm, grid_m)
     gain = float(gain_all[j])
-    frac = 0.0
-    if 0 < j < deltas.size - 1:
-        a, b, c = score[j - 1], score[j], score[j + 1]
-        den2 = a - 2 * b + c
-        frac = 0.5 * (a - c) / den2 if den2 < 0 else 0.0
     side = gain_all[np.abs(deltas - deltas[j]) > lobe_m]
     side_max = float(side.max()) if side.size else 0.0
     psr = gain / side_max if side_max > 0 else math.inf
-    edge = j in (0, deltas.size - 1)
-    wrong_sign = float(-score.min()) > float(score[j])
-    ok = gain >= min_gain and psr >= min_psr and not edge and not wrong_sign
-    return MomentAcquisition(float(deltas[j] + frac * grid_m), gain, psr, bool(ok))
+    ok = gain >= min_gain and psr >= min_psr and usable
+    return MomentAcquisition(delta, gain, psr, bool(ok))
 
 
 @numba.njit(cache=True)
