@@ -369,6 +369,27 @@ def condition_cases(seeds=CONDITION_SEEDS, scales=SCALES) -> list[tuple[Case, fl
     from railgrip.physics.track import Curve
 
     bias = CurvingBias()
+
+    def cells(dur: float, **case) -> list[tuple[Case, float, float]]:
+        # one run of every scale x level x seed, in that order (the runs' noise seeds follow it)
+        return [
+            (Case(sc, lv, seed=sd, **case), dur, SETTLE_S)
+            for sc in scales
+            for lv in LEVELS
+            for sd in seeds
+        ]
+
+    def braking(a: float) -> tuple[SpeedProfile, float]:
+        # from BRAKE_FROM_MPS after BRAKE_HOLD_S to BRAKE_TO_MPS at a [m/s^2]; its duration [s]
+        prof = SpeedProfile.ramp(
+            BRAKE_FROM_MPS,
+            BRAKE_TO_MPS,
+            a,
+            t_start_s=BRAKE_HOLD_S,
+            s0_m=BRAKE_FROM_MPS * BRAKE_HOLD_S,
+        )
+        return prof, BRAKE_HOLD_S + (BRAKE_FROM_MPS - BRAKE_TO_MPS) / a
+
     out = []
     for v in CURVE_SPEEDS:
         for s0 in CURVE_CREEPAGE[1:]:
@@ -379,39 +400,15 @@ def condition_cases(seeds=CONDITION_SEEDS, scales=SCALES) -> list[tuple[Case, fl
                 start = X_START_M + v * CURVE_LEAD_S + DEFAULT_REACH_M
                 end = X_START_M + v * CURVE_DURATION_S + 99.0
                 cv = (Curve(start, end, r, h, CURVE_TRANSITION_M),)
-                out += [
-                    (Case(sc, lv, speed_mps=v, seed=sd, curves=cv), CURVE_DURATION_S, SETTLE_S)
-                    for sc in scales
-                    for lv in LEVELS
-                    for sd in seeds
-                ]
+                out += cells(CURVE_DURATION_S, speed_mps=v, curves=cv)
     for a in BRAKING_MPS2[1:]:
-        prof = SpeedProfile.ramp(
-            BRAKE_FROM_MPS,
-            BRAKE_TO_MPS,
-            a,
-            t_start_s=BRAKE_HOLD_S,
-            s0_m=BRAKE_FROM_MPS * BRAKE_HOLD_S,
-        )
-        dur = BRAKE_HOLD_S + (BRAKE_FROM_MPS - BRAKE_TO_MPS) / a
-        out += [
-            (Case(sc, lv, seed=sd, profile=prof), dur, SETTLE_S)
-            for sc in scales
-            for lv in LEVELS
-            for sd in seeds
-        ]
+        prof, dur = braking(a)
+        out += cells(dur, profile=prof)
     # braking in a curve: the braking runs' profile in a constant curve entered on the
     # straight at BRAKE_FROM_MPS after CURVE_LEAD_S, its radius solved for each node and
     # cant at CURVE_BRAKE_REF_MPS (the creepage follows the speed as the train brakes)
     for a in BRAKING_MPS2[1:]:
-        prof = SpeedProfile.ramp(
-            BRAKE_FROM_MPS,
-            BRAKE_TO_MPS,
-            a,
-            t_start_s=BRAKE_HOLD_S,
-            s0_m=BRAKE_FROM_MPS * BRAKE_HOLD_S,
-        )
-        dur = BRAKE_HOLD_S + (BRAKE_FROM_MPS - BRAKE_TO_MPS) / a
+        prof, dur = braking(a)
         for s0 in CURVE_CREEPAGE[1:]:
             for h in CURVE_CANTS_M:
                 r = curve_radius_m(s0, h, CURVE_BRAKE_REF_MPS, bias)
@@ -420,12 +417,7 @@ def condition_cases(seeds=CONDITION_SEEDS, scales=SCALES) -> list[tuple[Case, fl
                 start = X_START_M + BRAKE_FROM_MPS * CURVE_LEAD_S + DEFAULT_REACH_M
                 end = X_START_M + float(prof.at(dur)[0]) + 99.0
                 cv = (Curve(start, end, r, h, CURVE_TRANSITION_M),)
-                out += [
-                    (Case(sc, lv, seed=sd, profile=prof, curves=cv), dur, SETTLE_S)
-                    for sc in scales
-                    for lv in LEVELS
-                    for sd in seeds
-                ]
+                out += cells(dur, profile=prof, curves=cv)
     return out
 
 
