@@ -237,6 +237,20 @@ class Fleet:
 # --------------------------------------------------------------------------------------
 
 
+def stop_all(procs: list) -> None:
+    """SIGINT every live process of ``procs`` (last started first), then wait for each,
+    killing one that has not ended within 60 s."""
+    for p in procs[::-1]:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in procs[::-1]:
+        try:
+            p.wait(60)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
 def _cpu_s(pids: list[int]) -> float | None:
     """User + system CPU time of live processes [s], summed (None if one is gone)."""
     total = 0.0

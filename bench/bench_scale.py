@@ -54,14 +54,13 @@ import argparse  # noqa: E402
 import heapq  # noqa: E402
 import json  # noqa: E402
 import shutil  # noqa: E402
-import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from bench.bench_pipeline import Fleet, _cpu_s  # noqa: E402
+from bench.bench_pipeline import Fleet, _cpu_s, stop_all  # noqa: E402
 
 FLEET = "bench"
 BASE = 25  # simulated trains; loads are copies of them
@@ -339,15 +338,7 @@ def trial(
             polls.append((time.monotonic() - t0, s))
             load1 = os.getloadavg()[0]
     finally:
-        for p in procs[::-1]:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs[::-1]:
-            try:
-                p.wait(60)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_all(procs)
         shutil.rmtree(logs, ignore_errors=True)
     queue_ms = max(
         (

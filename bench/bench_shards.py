@@ -36,14 +36,13 @@ import argparse  # noqa: E402
 import heapq  # noqa: E402
 import json  # noqa: E402
 import shutil  # noqa: E402
-import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from bench.bench_pipeline import Fleet, _cpu_s  # noqa: E402
+from bench.bench_pipeline import Fleet, _cpu_s, stop_all  # noqa: E402
 
 FLEET = "bench"
 TRAINS = 100
@@ -152,15 +151,7 @@ def round_(fleet: Fleet, messages: list[tuple[str, bytes]], workers: int, log=pr
             not_mine = [x.extra.get("not_mine", 0.0) for x in s]
             bus.close()
     finally:
-        for p in procs[::-1]:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs[::-1]:
-            try:
-                p.wait(60)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_all(procs)
         shutil.rmtree(logs, ignore_errors=True)
     cpu = [
         (b - a) if a is not None and b is not None else None
