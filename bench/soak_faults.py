@@ -284,13 +284,18 @@ def cycle(work, bus, tap, up, endpoint, pids, data, duration_s, kill_every_s, id
     stats: dict[tuple[str, int], object] = {}  # (service, pid) -> its last ServiceStats
     kills = []
     r = 0
-    while time.monotonic() - t_start < duration_s:
-        now_pids = serving(up, pids)
+
+    def sample_rss(now_pids: dict[str, int]) -> None:
+        """Each serving process's RSS [MB], at its time since t_start [s], into ``rss``."""
         for name in ORDER:
             mb = rss_mb(now_pids[name])
             if mb is not None:
                 t = round(time.monotonic() - t_start, 1)
                 rss[name].append((t, now_pids[name], round(mb, 1)))
+
+    while time.monotonic() - t_start < duration_s:
+        now_pids = serving(up, pids)
+        sample_rss(now_pids)
         t_round = time.monotonic()
         attacker.attack(r)
         name = ORDER[r % len(ORDER)]
@@ -336,11 +341,7 @@ def cycle(work, bus, tap, up, endpoint, pids, data, duration_s, kill_every_s, id
     # the last round's counters, and the last RSS
     wait_until(lambda: standbys_ready(bus), STARTUP_S, "every standby", watch=[up, rp])
     final_pids = serving(up, pids)
-    for name in ORDER:
-        mb = rss_mb(final_pids[name])
-        if mb is not None:
-            t = round(time.monotonic() - t_start, 1)
-            rss[name].append((t, final_pids[name], round(mb, 1)))
+    sample_rss(final_pids)
     for svc in (*SERVICES, "replay"):
         try:
             stats[(svc, final_pids.get(svc, rp.popen.pid))] = stats_of(bus, FLEET, svc)

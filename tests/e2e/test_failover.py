@@ -43,6 +43,7 @@ from railgrip.io.bus import Bus, BusOptions
 from railgrip.io.codec import decode
 from railgrip.records import AdhesionEstimate, ServiceStats
 from tests.conftest import REPO, STARTUP_S, free_port, wait_alive, wait_until
+from tests.e2e.test_faults import table_pids
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -239,16 +240,6 @@ def test_a_killed_workers_train_moves_to_the_survivor_with_its_state_and_back(
     )
     sub.undeclare()
     watcher.undeclare()
-
-
-def table_pids(stdout: str) -> dict[str, int]:
-    """name -> pid of the table ``up`` prints when everything has started."""
-    out = {}
-    for line in stdout.splitlines():
-        parts = line.split()
-        if len(parts) == 4 and parts[2].isdigit() and parts[3] == "running":
-            out.setdefault(parts[0], int(parts[2]))
-    return out
 
 
 def test_three_hosts_one_router_killed_the_trains_that_reach_another_carry_on(spawn, tmp_path):
