@@ -101,19 +101,9 @@ def load_classifier(feature_set: str = "with_track", path=None) -> AdhesionClass
     with-track one falls back on the without-track set's evidence of a slide where a
     braking window has no with-track features (``Classifier.slide``; docs/NOTES.md
     "Normal service"), if the calibration has braking cells."""
-    import json
-    from pathlib import Path
+    from railgrip.estimation.classify import DEFAULT_PATH, Classifier, read_calibration
 
-    from railgrip.errors import ConfigError
-    from railgrip.estimation.classify import DEFAULT_PATH, Classifier
-
-    path = DEFAULT_PATH if path is None else path
-    try:
-        doc = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ConfigError(
-            f"cannot read calibration {path}: {exc}; regenerate it with `railgrip calibrate`"
-        ) from None
+    doc = read_calibration(DEFAULT_PATH if path is None else path)
     kw = {"min_confidence": MIN_CONFIDENCE, "reject_good_d2": REJECT_GOOD_D2}
     fallback = None
     braking = (doc.get("conditions") or {}).get("braking_mps2", [0.0])

@@ -384,13 +384,7 @@ class Classifier:
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_PATH, **kw) -> Classifier:
-        try:
-            data = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ConfigError(
-                f"cannot read calibration {path}: {exc}; regenerate it with `railgrip calibrate`"
-            ) from None
-        return cls(data, **kw)
+        return cls(read_calibration(path), **kw)
 
     def weights(self, V, **conditions) -> np.ndarray | None:
         """(n_cells,) the window's mean interpolation weights over the grid's cells, for its
@@ -549,6 +543,16 @@ def _first_list(x, depth: int):
             if got is not None:
                 return got
     return None
+
+
+def read_calibration(path: str | Path = DEFAULT_PATH) -> dict:
+    """The calibration document of file ``path`` (a ConfigError naming it if unreadable)."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(
+            f"cannot read calibration {path}: {exc}; regenerate it with `railgrip calibrate`"
+        ) from None
 
 
 def fit_calibration(
