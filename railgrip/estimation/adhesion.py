@@ -161,6 +161,11 @@ I_Y, I_YD, I_PSI, I_PSID, I_F, I_M = 0, 1, 2, 3, 14, 16
 #: bias (~3 m at 20 m/s) and the grids' rounding, with room to spare (ASSUMPTION: a bound
 #: that tests/unit/test_adhesion.py checks on every lookup of the synchronising runs)
 SPAN_SLACK_M = 50.0
+#: [s] the deceleration is the measured speed's fall over this much time before each sample:
+#: an odometer's speed steps (a tachometer's quantisation, ~0.01 m/s, ASSUMPTION) make a
+#: sample-to-sample difference meaningless (0.01 m/s in 10 ms reads 1 m/s^2), over 0.5 s
+#: they are 0.02 m/s^2; a constant deceleration reads exactly from 0.5 s after its onset
+BRAKING_BASELINE_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -387,7 +392,8 @@ class AdhesionEstimator:
         self._since_refine = 0
         #: True from a sample below the minimum speed until the windows answer again
         self._held = False
-        self._v_prev: tuple[float, float] | None = None  # (time [s], speed [m/s]) last sample
+        #: (times [s], speeds [m/s]) of the last BRAKING_BASELINE_S of samples
+        self._v_prev: tuple[np.ndarray, np.ndarray] | None = None
         self._fine = _FineTracker(c) if (self.track is not None and c.sync) else None
         saved, self._saved_sync = self._saved_sync, None
         if (
@@ -820,19 +826,24 @@ class AdhesionEstimator:
         return answer
 
     def _braking(self, t: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """[m/s^2] the deceleration of each sample, from the measured speed: the speed's
-        fall from the previous sample over the time between them, 0 where it rises or holds
-        (the Mk.3 coach is a trailer: only braking loads its wheels)."""
+        """[m/s^2] the deceleration at each sample, from the measured speed: its fall since
+        the earliest sample at most :data:`BRAKING_BASELINE_S` before it (this frame's or the
+        previous frames'), over the time between them; 0 where the speed rises or holds, and
+        at a train's first sample (the Mk.3 coach is a trailer: only braking loads its
+        wheels)."""
         if self._v_prev is None:
-            t0, v0 = t[0] - 1.0 / self._rate, v[0]
+            T, V = t, v
         else:
-            t0, v0 = self._v_prev
-        self._v_prev = (float(t[-1]), float(v[-1]))
-        vp = np.empty(v.shape[0])  # each sample's predecessor
-        tp = np.empty(t.shape[0])
-        vp[0], tp[0] = v0, t0
-        vp[1:], tp[1:] = v[:-1], t[:-1]
-        a = (vp - v) / (t - tp)
+            T, V = np.concatenate((self._v_prev[0], t)), np.concatenate((self._v_prev[1], v))
+        n0 = T.shape[0] - t.shape[0]
+        j = np.searchsorted(T, t - (BRAKING_BASELINE_S + 1e-9), side="left")
+        j = np.minimum(j, np.arange(n0, T.shape[0]))
+        dt = t - T[j]
+        a = np.zeros(t.shape[0])
+        ok = dt > 0.0
+        a[ok] = (V[j[ok]] - v[ok]) / dt[ok]
+        keep = np.searchsorted(T, T[-1] - (BRAKING_BASELINE_S + 1e-9), side="left")
+        self._v_prev = (T[keep:].copy(), V[keep:].copy())
         return np.maximum(a, 0.0, out=a)
 
     def _curving(self, route, x_ff, v, F, M):

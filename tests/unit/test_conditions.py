@@ -16,9 +16,16 @@ import numpy as np
 import pytest
 
 from railgrip.errors import ConfigError
-from railgrip.estimation.adhesion import CurvingBias
+from railgrip.estimation.adhesion import BRAKING_BASELINE_S, CurvingBias
 from railgrip.estimation.chain import make_estimator
-from railgrip.estimation.classify import CONDITIONS, DEFAULT_PATH, FORMAT, Classifier, _cell_weights
+from railgrip.estimation.classify import (
+    CONDITION_SLACK,
+    CONDITIONS,
+    DEFAULT_PATH,
+    FORMAT,
+    Classifier,
+    _cell_weights,
+)
 from railgrip.physics.params import DEFAULT_SETUP
 from railgrip.physics.vehicle import WHEELSET_DOF, linear_curving_steady_state
 from railgrip.records import CreepEstimate
@@ -137,7 +144,11 @@ def test_outside_the_grid_or_on_uncalibrated_cells_is_unknown():
     f = {NAMES[0]: 1.3, NAMES[1]: 2.0, "excitation_m": 1e-3}
     clf = Classifier(conditioned(), feature_set="without_track")
     assert clf.decide(f, 20.0, curve_creepage=2.1e-3)[3] == "condition"
-    assert clf.decide(f, 20.0, braking_mps2=0.51)[3] == "condition"
+    assert clf.decide(f, 20.0, braking_mps2=0.52)[3] == "condition"
+    # within CONDITION_SLACK of the top node (an odometer's scale error): the top node's answer
+    top = BG[-1] * (1.0 + CONDITION_SLACK)
+    assert clf.decide(f, 20.0, braking_mps2=top) == clf.decide(f, 20.0, braking_mps2=BG[-1])
+    assert clf.decide(f, 20.0, braking_mps2=top * 1.001)[3] == "condition"
     assert clf.decide(f, 20.0, curve_creepage=1e-3)[0] == "good"
     # vlow without statistics at (1e-3, 0, 20 m/s): there only good takes part
     part = Classifier(conditioned(("vlow", (1, 0, 1))), feature_set="without_track")
@@ -179,7 +190,7 @@ class Asked:
 
 def test_the_estimator_gives_the_deceleration_it_brakes_with():
     # a train braking at 0.8 m/s^2 from 30 m/s: each window's braking condition is 0.8 m/s^2
-    # sample by sample (the speed's fall over 10 ms), none at constant speed
+    # sample by sample (the speed's fall over BRAKING_BASELINE_S), none at constant speed
     rate, a = 100.0, 0.8
     t = np.arange(2000) / rate
     v = np.where(t < 10.0, 30.0, 30.0 - a * (t - 10.0))
@@ -205,12 +216,63 @@ def test_the_estimator_gives_the_deceleration_it_brakes_with():
                 sensor_seq=j,
             )
         )
-    braking = [c for V, c in clf.asked if V.min() < 30.0 - 5 * a]  # windows wholly braking
+    # windows wholly braking from BRAKING_BASELINE_S after the onset
+    braking = [c for V, c in clf.asked if V.max() <= 30.0 - a * BRAKING_BASELINE_S + 1e-9]
     steady = [c for V, c in clf.asked if V.min() == 30.0]
     assert braking and steady and all(c == {} for c in steady)
     for c in braking:
         np.testing.assert_allclose(c["braking_mps2"], a, rtol=1e-9)
         np.testing.assert_array_equal(c["curve_creepage"], 0.0)
+
+
+def _asked_conditions(v, rate=100.0):
+    """The conditions an estimator asks its classifier for, pushed the speeds ``v``."""
+    t = np.arange(v.size) / rate
+    s = np.cumsum(v) / rate
+    X = np.zeros((t.size, 18))
+    X[:, 0] = 1e-3 * np.sin(2 * np.pi * s / 20.0)
+    clf = Asked()
+    est = make_estimator(clf, None, every_frame=True)
+    for j, k in enumerate(range(0, t.size, 10)):
+        sl = slice(k, k + 10)
+        est.push(
+            CreepEstimate(
+                fleet="f",
+                train="t",
+                seq=j,
+                t0_ns=k * 10_000_000,
+                rate_hz=rate,
+                route="r",
+                direction=1,
+                chainage_m=100.0 + s[sl],
+                speed_mps=v[sl],
+                x=X[sl],
+                sensor_seq=j,
+            )
+        )
+    return clf.asked
+
+
+def test_the_deceleration_is_the_speeds_fall_over_half_a_second():
+    # an odometer's speed in steps of 0.01 m/s (rounded): at constant speed no window brakes
+    # beyond 0.02 m/s^2 (0.01 m/s over BRAKING_BASELINE_S), braking at 0.8 m/s^2 reads 0.8
+    # within 0.02 m/s^2 from 0.5 s after its onset (a sample-to-sample difference would read
+    # 0 or 1 m/s^2 at every step)
+    rate, a = 100.0, 0.8
+    t = np.arange(2500) / rate
+    true = np.where(t < 10.0, 30.004, 30.004 - a * (t - 10.0))
+    v = np.round(true, 2)
+    asked = _asked_conditions(v, rate)
+    steady = [c for V, c in asked if V.min() >= 29.99]
+    braking = [c for V, c in asked if V.max() < 30.0 - 0.6 * a]  # from 0.6 s after the onset
+    assert steady and braking
+    for c in steady:
+        assert c == {} or np.max(c["braking_mps2"]) <= 0.01 / BRAKING_BASELINE_S + 1e-9
+    for c in braking:
+        np.testing.assert_allclose(c["braking_mps2"], a, atol=0.01 / BRAKING_BASELINE_S + 1e-9)
+    assert max(np.max(c["braking_mps2"]) for c in braking) < BRAKING_MPS2[-1] * (
+        1 + CONDITION_SLACK
+    )
 
 
 def test_weighted_statistics_are_numpys_weighted_mean_and_covariance():
