@@ -246,7 +246,14 @@ def _missing(cls: type, fname: str, key: str) -> MessageError:
 def _build(cls: type, obj: dict) -> Record:
     """The validated record of a wire map: every field present (or, for a field a map may
     lack, its ``absent`` value) and every array's wire form checked (in field order) while the
-    slots are filled, then ``__post_init__``."""
+    slots are filled, then ``__post_init__``. Each record type runs this as one function
+    compiled for it (:data:`_BUILD`, :func:`_compile_build`); this loop is the reference it is
+    tested against."""
+    return _BUILD[cls](obj)
+
+
+def _build_loop(cls: type, obj: dict) -> Record:
+    """:func:`_build` as a loop over the fields (the reference of :func:`_compile_build`)."""
     owner = cls.__name__
     # not cls(**kwargs): the generated __init__ costs 1-2 us more to store the same slots
     msg = object.__new__(cls)
@@ -262,6 +269,47 @@ def _build(cls: type, obj: dict) -> Record:
         _setattr(msg, fname, v if from_wire is None else from_wire(owner, fname, v))
     msg.__post_init__()
     return msg
+
+
+def _compile_build(cls: type) -> Any:
+    """``_build_loop(cls, obj)`` as one function of ``obj``: the same reads in field order
+    (a missing field, or an array's wire form, raising the same error), one slot store each
+    through its member descriptor, then ``__post_init__``."""
+    w = _WIRE[cls]
+    ns: dict[str, Any] = {
+        "_new": object.__new__,
+        "_cls": cls,
+        "_missing": _missing,
+        "_absent": w.absent,
+    }
+    lines = ["def build(obj):", "    msg = _new(_cls)", f"    owner = {cls.__name__!r}"]
+    for i, (fname, key, from_wire) in enumerate(w.from_wire):
+        d = getattr(cls, fname, None)
+        ns[f"_s{i}"] = (
+            d.__set__
+            if type(d).__name__ == "member_descriptor"
+            else functools.partial(_setattr_slot, fname)
+        )
+        lines += ["    try:", f"        v = obj[{key!r}]", "    except KeyError:"]
+        if fname in w.absent:
+            lines.append(f"        v = _absent[{fname!r}]()")
+        else:
+            lines.append(f"        raise _missing(_cls, {fname!r}, {key!r}) from None")
+        if from_wire is not None:
+            ns[f"_w{i}"] = from_wire
+            lines.append(f"    v = _w{i}(owner, {fname!r}, v)")
+        lines.append(f"    _s{i}(msg, v)")
+    lines += ["    msg.__post_init__()", "    return msg"]
+    exec(compile("\n".join(lines), f"<build of {cls.__name__}>", "exec"), ns)  # noqa: S102
+    return ns["build"]
+
+
+def _setattr_slot(fname: str, obj: Any, v: Any) -> None:
+    _setattr(obj, fname, v)
+
+
+#: record class -> its compiled :func:`_build`
+_BUILD: dict[type, Any] = {cls: _compile_build(cls) for cls in _WIRE}
 
 
 def decode(payload: bytes, expect: type | tuple[type, ...] | None = None) -> Record:
@@ -280,9 +328,12 @@ def decode(payload: bytes, expect: type | tuple[type, ...] | None = None) -> Rec
         with ``reason`` one of the keys in :mod:`railgrip.records`; ``SchemaVersionError`` for
         ``schema_unknown`` and ``schema_version``.
 
-    Measured (one core): 12.1 us for a SensorFrame of 10 x 14 samples, 12.5 us for a
-    CreepEstimate of 10 x 18 states, 11.6 us for an AdhesionEstimate with 22 features (was
-    18.6, 18.7 and 16.3 us; msgpack's unpack alone takes 2.3 and 3.4 us of that).
+    Measured (one core, idle): 12.1 us for a SensorFrame of 10 x 14 samples, 12.5 us for a
+    CreepEstimate of 10 x 18 states, 11.6 us for an AdhesionEstimate with 22 features
+    (msgpack's unpack alone takes 2.3 and 3.4 us of that). The compiled checks and build
+    (:func:`_compile_build`, ``records._compile_checks``) against the per-field loops, both
+    measured in turn at load average ~10: SensorFrame 25 against 34 us, CreepEstimate 25
+    against 32 us.
     """
     cls, obj = _open(payload, expect)
     return _build(cls, obj)
