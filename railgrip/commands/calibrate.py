@@ -37,8 +37,9 @@ def configure(parser) -> None:
         type=Path,
         default=None,
         metavar="FILE",
-        help="keep this calibration's cells bit for bit and simulate only the braking-in-a-"
-        "curve runs of the condition planes it does not calibrate, merged in",
+        help="keep this calibration's cells bit for bit and simulate only the braking runs "
+        "of the condition planes it does not calibrate (its missing braking nodes "
+        "included), merged in",
     )
     parser.add_argument("--jobs", type=int, default=1, metavar="J", help="worker processes")
     parser.add_argument(

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -183,9 +183,10 @@ def calibrate(
     the same seeds: the straight runs do not depend on the conditions); ``conditions``:
     add the curve and braking cells (:func:`calibrate_conditions`); ``missing_from``: a
     format-3 calibration kept bit for bit but for its planes no class calibrates
-    (:func:`missing_planes`), which must be braking in a curve: only those runs
-    (:func:`is_curve_braking`) are simulated and their planes merged in
-    (:func:`merge_planes`); ``jobs``: worker processes of the condition runs."""
+    (:func:`missing_planes`, with the braking nodes it lacks: :func:`extend_braking_nodes`),
+    which must be braking planes: only their runs (:func:`runs_filling`) are simulated and
+    their planes merged in (:func:`merge_planes`); ``jobs``: worker processes of the
+    condition runs."""
     t0 = time.perf_counter()
     if missing_from is not None:
         doc = _fill_missing(Path(missing_from), progress, jobs)
@@ -212,37 +213,94 @@ def calibrate(
     return doc
 
 
-def _fill_missing(path: Path, progress, jobs: int) -> dict:
-    """``path``'s calibration with its braking-in-a-curve planes calibrated (see
-    :func:`calibrate`)."""
-    doc = json.loads(path.read_text())
+def braking_rate(case: Case) -> float:
+    """[m/s^2] the deceleration a condition run brakes with, 0 for one at constant speed."""
+    if case.profile is None:
+        return 0.0
+    return float(max(0.0, -np.min(case.profile.a_mps2)))
+
+
+def extend_braking_nodes(doc: dict) -> dict:
+    """A format-3 calibration whose braking nodes are the first of BRAKING_MPS2 (and whose
+    curve creepage nodes are CURVE_CREEPAGE) on the grid of both, the planes of the nodes
+    it lacks uncalibrated (None): what :func:`missing_planes` finds and ``--missing-from``
+    fills. ConfigError for any other grid."""
+    import copy
+
     if not doc.get("conditions"):
-        raise ConfigError(f"{path} has no condition cells: --missing-from takes a format-3 file")
-    if list(doc["conditions"][CONDITIONS[0]]) != list(CURVE_CREEPAGE) or list(
-        doc["conditions"][CONDITIONS[1]]
-    ) != list(BRAKING_MPS2):
-        raise ConfigError(f"{path}: its condition nodes are not this calibration's")
+        raise ConfigError("--missing-from takes a format-3 file (one with condition cells)")
+    cgrid = [float(x) for x in doc["conditions"][CONDITIONS[0]]]
+    bgrid = [float(x) for x in doc["conditions"][CONDITIONS[1]]]
+    if cgrid != list(CURVE_CREEPAGE) or bgrid != list(BRAKING_MPS2[: len(bgrid)]):
+        raise ConfigError(
+            f"its condition nodes {cgrid} x {bgrid} are not this calibration's "
+            f"{list(CURVE_CREEPAGE)} x {list(BRAKING_MPS2)} or the first of them"
+        )
+    extra = len(BRAKING_MPS2) - len(bgrid)
+    if extra == 0:
+        return doc
+    out = copy.deepcopy(doc)
+    out["conditions"][CONDITIONS[1]] = list(BRAKING_MPS2)
+    nv = len(out["speeds_mps"])
+    for ic in range(len(CURVE_CREEPAGE)):
+        out["excitation_m"][ic] += [[None] * nv for _ in range(extra)]
+        for s in out["sets"].values():
+            for c in s["classes"].values():
+                c["mean"][ic] += [[None] * nv for _ in range(extra)]
+                c["cov"][ic] += [[None] * nv for _ in range(extra)]
+    return out
+
+
+def runs_filling(planes) -> Callable[[Case], bool]:
+    """The predicate on condition runs (:func:`condition_cases`) of those whose windows
+    fill the condition planes ``planes`` (curve creepage index, braking index), braking
+    ones only: braking at the plane's node, in a curve for ic > 0, on the straight for 0.
+    ConfigError for a plane of constant speed (ib 0): its runs are the curves' and the
+    straight calibration's, which the whole calibration makes."""
+    planes = [tuple(p) for p in planes]
+    still = [p for p in planes if p[1] == 0]
+    if still:
+        raise ConfigError(
+            f"planes {still} are not calibrated and are not braking: run the whole calibration"
+        )
+    want = {(ic > 0, BRAKING_MPS2[ib]) for ic, ib in planes}
+
+    def select(case: Case) -> bool:
+        a = braking_rate(case)
+        return a > 0.0 and (bool(case.curves), a) in want
+
+    return select
+
+
+def _fill_missing(path: Path, progress, jobs: int) -> dict:
+    """``path``'s calibration on this grid (:func:`extend_braking_nodes`) with the braking
+    planes it does not calibrate fitted to their runs (see :func:`calibrate`)."""
+    doc = json.loads(path.read_text())
+    try:
+        doc = extend_braking_nodes(doc)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
     planes = missing_planes(doc)
     if not planes:
         raise ConfigError(f"{path}: every condition plane is calibrated, nothing to fill")
-    other = [p for p in planes if not (p[0] > 0 and p[1] > 0)]
-    if other:
-        raise ConfigError(
-            f"{path}: planes {other} are not calibrated and are not braking in a curve: "
-            "run the whole calibration"
-        )
-    progress(f"calibrate: keeping {path}, filling planes {planes} (braking in a curve)")
+    try:
+        select = runs_filling(planes)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+    progress(f"calibrate: keeping {path}, filling planes {planes} (braking)")
     t0 = time.perf_counter()
-    new = calibrate_conditions(doc, progress=progress, jobs=jobs, select=is_curve_braking)
+    new = calibrate_conditions(doc, progress=progress, jobs=jobs, select=select)
     out = merge_planes(doc, new, planes)
-    n_runs = sum(is_curve_braking(c) for c, _, _ in condition_cases())
-    out["meta"].setdefault("conditions", {})["curve_braking"] = {
-        "planes": [list(p) for p in planes],
-        "ref_speed_mps": CURVE_BRAKE_REF_MPS,
-        "runs": n_runs,
-        "seconds": round(time.perf_counter() - t0, 1),
-        "jobs": jobs,
-    }
+    n_runs = sum(select(c) for c, _, _ in condition_cases())
+    out["meta"].setdefault("conditions", {})["braking_mps2"] = list(BRAKING_MPS2)
+    out["meta"]["conditions"].setdefault("filled", []).append(
+        {
+            "planes": [list(p) for p in planes],
+            "runs": n_runs,
+            "seconds": round(time.perf_counter() - t0, 1),
+            "jobs": jobs,
+        }
+    )
     return out
 
 
@@ -306,8 +364,9 @@ def _calibrate_straight(progress, t0: float) -> dict:
 #: [-] nodes of the front wheelset's steady creepage in a curve (CurvingBias.creepage):
 #: 0 (straight) up to what a 1000 m curve with 150 mm cant asks at 20 m/s (1.9e-3)
 CURVE_CREEPAGE = (0.0, 0.6e-3, 1.2e-3, 2.0e-3)
-#: [m/s^2] nodes of the deceleration braked with (issue 13: 0.3-1.0 typical; 0.8 the target)
-BRAKING_MPS2 = (0.0, 0.4, 0.8)
+#: [m/s^2] nodes of the deceleration braked with (0.3-1.0 m/s^2 typical of service braking,
+#: ASSUMPTION; 0.8 the envelope's target)
+BRAKING_MPS2 = (0.0, 0.4, 0.8, 1.0)
 #: [m/s] speeds of the constant curves (below 15 m/s curve cells are not calibrated: such
 #: windows are unknown)
 CURVE_SPEEDS = (15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0)
@@ -419,12 +478,6 @@ def condition_cases(seeds=CONDITION_SEEDS, scales=SCALES) -> list[tuple[Case, fl
                 cv = (Curve(start, end, r, h, CURVE_TRANSITION_M),)
                 out += cells(dur, profile=prof, curves=cv)
     return out
-
-
-def is_curve_braking(case: Case) -> bool:
-    """A condition run braking in a curve (its windows fill the cells of curve creepage
-    and braking both above 0)."""
-    return case.profile is not None and bool(case.curves)
 
 
 def missing_planes(doc: dict) -> list[tuple[int, int]]:

@@ -37,12 +37,14 @@ from railgrip.reproduce.calibration import (
     CURVE_CREEPAGE,
     SCALES,
     _weighted_stats,
+    braking_rate,
     calibrate,
     condition_cases,
     curve_radius_m,
-    is_curve_braking,
+    extend_braking_nodes,
     merge_planes,
     missing_planes,
+    runs_filling,
 )
 
 NAMES = ("pole_freq_hz_avg", "pole_damping_avg")
@@ -348,7 +350,7 @@ def test_merge_fills_only_the_missing_planes_and_keeps_every_other_cell_bit_for_
     shipped = json.loads(DEFAULT_PATH.read_text())
     existing = _blank_curve_braking(shipped)
     planes = missing_planes(existing)
-    assert planes == [(ic, ib) for ic in (1, 2, 3) for ib in (1, 2)]
+    assert planes == [(ic, ib) for ic in (1, 2, 3) for ib in (1, 2, 3)]
     # a recalibration whose every cell differs from the existing one's
     new = copy.deepcopy(shipped)
     for s in new["sets"].values():
@@ -381,11 +383,11 @@ def test_merge_fills_only_the_missing_planes_and_keeps_every_other_cell_bit_for_
     assert json.dumps(strip, indent=1) == json.dumps(existing, indent=1)
 
 
-def test_missing_from_fills_only_braking_in_a_curve(tmp_path):
+def test_missing_from_fills_only_braking_planes(tmp_path):
     shipped = json.loads(DEFAULT_PATH.read_text())
     out = tmp_path / "cal.json"
     src = tmp_path / "src.json"
-    # a straight-running plane uncalibrated: not what the braking-in-a-curve runs fill
+    # a curve plane at constant speed uncalibrated: not what braking runs fill
     doc = _blank_curve_braking(shipped)
     for s in doc["sets"].values():
         for c in s["classes"].values():
@@ -400,14 +402,54 @@ def test_missing_from_fills_only_braking_in_a_curve(tmp_path):
     src.write_text(json.dumps(full))
     with pytest.raises(ConfigError, match="nothing to fill"):
         calibrate(out, missing_from=src, progress=lambda s: None)
+    bad = copy.deepcopy(shipped)
+    bad["conditions"][CONDITIONS[1]] = [0.0, 0.5]
+    src.write_text(json.dumps(bad))
+    with pytest.raises(ConfigError, match="not this calibration's"):
+        calibrate(out, missing_from=src, progress=lambda s: None)
     assert not out.exists()
+
+
+def _drop_top_braking_node(doc):
+    """``doc`` on the grid without BRAKING_MPS2's last node (its planes cut off)."""
+    out = copy.deepcopy(doc)
+    out["conditions"][CONDITIONS[1]] = list(BRAKING_MPS2[:-1])
+    for ic in range(len(CURVE_CREEPAGE)):
+        del out["excitation_m"][ic][-1]
+        for s in out["sets"].values():
+            for c in s["classes"].values():
+                del c["mean"][ic][-1]
+                del c["cov"][ic][-1]
+    return out
+
+
+def test_a_calibration_without_the_top_braking_node_gets_its_planes_to_fill():
+    shipped = json.loads(DEFAULT_PATH.read_text())
+    short = _drop_top_braking_node(shipped)
+    ext = extend_braking_nodes(short)
+    top = len(BRAKING_MPS2) - 1
+    assert ext["conditions"][CONDITIONS[1]] == list(BRAKING_MPS2)
+    assert missing_planes(ext) == [(ic, top) for ic in range(len(CURVE_CREEPAGE))]
+    # every other cell as it was, and the extension of a full grid is the grid itself
+    assert _drop_top_braking_node(ext) == short
+    assert extend_braking_nodes(shipped) is shipped
+    # the runs that fill them: braking at the top node, on the straight and in curves
+    select = runs_filling(missing_planes(ext))
+    cases = [c for c, _, _ in condition_cases()]
+    picked = [c for c in cases if select(c)]
+    assert picked and all(braking_rate(c) == BRAKING_MPS2[-1] for c in picked)
+    assert {bool(c.curves) for c in picked} == {True, False}
+    assert len(picked) == sum(braking_rate(c) == BRAKING_MPS2[-1] for c in cases)
+    # only the straight plane: only the straight runs
+    straight = [c for c in cases if runs_filling([(0, top)])(c)]
+    assert straight and not any(c.curves for c in straight)
 
 
 def test_braking_in_a_curve_runs_enter_at_their_node():
     bias = CurvingBias()
-    runs = [c for c, _, _ in condition_cases() if is_curve_braking(c)]
-    # 2 decelerations x 5 (node, cant) pairs (150 mm cannot ask 0.6e-3 at 45 m/s) x 36
-    assert len(runs) == 2 * 5 * len(SCALES) * 4 * len(CONDITION_SEEDS)
+    runs = [c for c, _, _ in condition_cases() if braking_rate(c) > 0.0 and c.curves]
+    # 3 decelerations x 5 (node, cant) pairs (150 mm cannot ask 0.6e-3 at 45 m/s) x 36
+    assert len(runs) == 3 * 5 * len(SCALES) * 4 * len(CONDITION_SEEDS)
     nodes = set()
     for c in runs:
         (cv,) = c.curves
@@ -415,5 +457,5 @@ def test_braking_in_a_curve_runs_enter_at_their_node():
         node = min(CURVE_CREEPAGE[1:], key=lambda n: abs(n - s))
         assert s == pytest.approx(node, rel=2e-3)
         nodes.add((node, cv.cant_m, c.profile.at(BRAKE_HOLD_S + 10.0)[1]))
-    # both decelerations at every node: the speed 10 s into the braking
-    assert {round(v, 6) for _, _, v in nodes} == {41.0, 37.0}
+    # every deceleration at every node: the speed 10 s into the braking
+    assert {round(v, 6) for _, _, v in nodes} == {41.0, 37.0, 35.0}
