@@ -256,9 +256,11 @@ def trial(
     log,
     frame: int = 10,
     checkout: Path | None = None,
+    profile: Path | None = None,
 ) -> dict:
     """One trial of ``n`` trains (module docstring); the workers run the code of
-    ``checkout`` (a source tree on their PYTHONPATH) when given."""
+    ``checkout`` (a source tree on their PYTHONPATH) when given, and the one worker under
+    :mod:`bench.profile_service`'s wrapper, its profile written to ``profile``, when given."""
     from railgrip.io import keys as K
     from railgrip.io.bus import Bus, BusOptions
     from railgrip.orchestrate.fleetrun import free_port, railgrip_command
@@ -268,10 +270,12 @@ def trial(
     logs = Path(tempfile.mkdtemp(prefix=f"scale-{stage}-", dir=fleet.root))
     procs: list[subprocess.Popen] = []
 
-    def start(tag: str, *args: str, env: dict | None = None) -> subprocess.Popen:
+    def start(
+        tag: str, *args: str, env: dict | None = None, wrap: list[str] | None = None
+    ) -> subprocess.Popen:
         with open(logs / f"{tag}.err", "w") as err:
             p = subprocess.Popen(
-                railgrip_command(*args),
+                railgrip_command(*args) if wrap is None else [*wrap, *args],
                 stdout=subprocess.DEVNULL,
                 stderr=err,
                 cwd=fleet.root,
@@ -285,6 +289,12 @@ def trial(
         start("router-0", "router", "--listen", eps[0])
         for i, ep in enumerate(eps[1:], 1):
             start(f"router-{i}", "router", "--listen", ep, "--connect", eps[0])
+        env = None if checkout is None else {**os.environ, "PYTHONPATH": str(checkout)}
+        wrap = None
+        if profile is not None:
+            src = str(checkout or Path(__file__).resolve().parents[1])
+            env = {**os.environ, "PYTHONPATH": src}
+            wrap = [sys.executable, "-m", "bench.profile_service", "--worker", str(profile), "--"]
         for i, inst in enumerate(instances):
             shard = ["--shard", f"{i}/{workers}"] if workers > 1 else []
             extra = ["--tracks", str(fleet.tracks)] if stage == "lsq" else []
@@ -293,7 +303,8 @@ def trial(
                 stage,
                 *("--connect", eps[-1], "--fleet", FLEET, "--instance", inst),
                 *("--stats-interval", str(POLL_S), *extra, *shard),
-                env=None if checkout is None else {**os.environ, "PYTHONPATH": str(checkout)},
+                env=env,
+                wrap=wrap,
             )
         opts = BusOptions(connect=(eps[0],), fleet=FLEET, wait_router_s=START_TIMEOUT_S)
         with Bus.open(opts) as bus:
@@ -444,23 +455,28 @@ def search(fleet, stage, workers, routers, frame, first, msgs, log) -> dict:
 AB_LOADS = (("lsq", 100), ("kbf", 200))
 
 
-def ab(checkouts: list[Path], rounds: int = 3, log=None) -> dict:
+def ab(
+    checkouts: list[Path],
+    rounds: int = 3,
+    log=None,
+    loads: tuple[tuple[str, int], ...] = AB_LOADS,
+) -> dict:
     """CPU per train-second of one worker of each stage running the code of each of two
     source trees (``checkouts``: A, B; each importable as ``railgrip`` from its root, with
     ``railgrip/services`` resolving to its ``services``), at the fixed loads of
-    :data:`AB_LOADS`, alternated A, B, B, A, ... in ``rounds`` rounds; B over A of the medians,
-    and every round's figures with its load average."""
+    ``loads`` (default :data:`AB_LOADS`), alternated A, B, B, A, ... in ``rounds`` rounds; B
+    over A of the medians, and every round's figures with its load average."""
     import statistics
 
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     root = Path(tempfile.mkdtemp(prefix="railgrip-bench-scale-ab-"))
-    got: dict[str, dict[str, list[dict]]] = {s: {"A": [], "B": []} for s, _ in AB_LOADS}
+    got: dict[str, dict[str, list[dict]]] = {s: {"A": [], "B": []} for s, _ in loads}
     try:
         fleet = Fleet(root, log)
         msgs = _messages(fleet)
         for r in range(rounds):
             order = ("A", "B") if r % 2 == 0 else ("B", "A")
-            for stage, n in AB_LOADS:
+            for stage, n in loads:
                 load = _load(stage, msgs[stage], n)
                 for which in order:
                     co = checkouts[0 if which == "A" else 1]
@@ -469,7 +485,7 @@ def ab(checkouts: list[Path], rounds: int = 3, log=None) -> dict:
     finally:
         shutil.rmtree(root, ignore_errors=True)
     out = {}
-    for stage, n in AB_LOADS:
+    for stage, n in loads:
         med = {
             w: statistics.median(t["workers_cpu_ms_per_train_s"] for t in ts)
             for w, ts in got[stage].items()
@@ -544,6 +560,16 @@ def run(quick: bool = False, log=None) -> dict:
     }
 
 
+def _ab_loads(text: str) -> tuple[tuple[str, int], ...]:
+    out = []
+    for part in text.split(","):
+        stage, _, n = part.partition(":")
+        if stage not in ("kbf", "lsq") or not n.isdigit() or int(n) < 1:
+            raise argparse.ArgumentTypeError(f"expected STAGE:TRAINS (kbf or lsq), got {part!r}")
+        out.append((stage, int(n)))
+    return tuple(out)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="workers 1 and 2 only")
@@ -555,9 +581,18 @@ def main(argv=None) -> int:
         help="only the A/B comparison of two source trees (see ab())",
     )
     ap.add_argument("--rounds", type=int, default=3, help="rounds of the A/B comparison")
+    ap.add_argument(
+        "--ab-loads",
+        type=_ab_loads,
+        default=AB_LOADS,
+        metavar="STAGE:TRAINS,...",
+        help="the stages and loads of the A/B comparison (default "
+        + ",".join(f"{s}:{n}" for s, n in AB_LOADS)
+        + ")",
+    )
     args = ap.parse_args(argv)
     if args.ab:
-        print(json.dumps(ab(args.ab, args.rounds), indent=1))
+        print(json.dumps(ab(args.ab, args.rounds, loads=args.ab_loads), indent=1))
     else:
         print(json.dumps(run(args.quick), indent=1))
     return 0

@@ -34,7 +34,11 @@ What the loop does
    ``(key, payload, arrival time)`` on a bounded queue (``queue_size``, default 100 000
    messages, and ``queue_bytes``, default 256 MiB) and returns; a full queue counts a
    ``dropped_queue_full`` rejection;
-3. one worker thread takes items off the queue in order: ``decoder(key, payload)`` (by default
+3. one worker thread takes items off the queue in order (with ``gather_s`` > 0, a sample
+   that wakes the idle worker waits that long before it is taken further, so that the
+   samples arriving meanwhile are processed in one burst: one thread wake-up for them, and
+   kbf's batch; it adds at most ``gather_s`` to each sample's latency):
+   ``decoder(key, payload)`` (by default
    ``codec.decode(payload, expect)``), the per-key sequence and time check
    (:class:`SeqTracker`: ``duplicate``, ``out_of_order``, ``seq_jump`` and ``time_jump`` are
    rejected, gaps counted, a stream that really jumped goes on after :data:`EPOCH_FRAMES`
@@ -180,6 +184,8 @@ _EXIT_REQUESTS = (KeyboardInterrupt, SystemExit, GeneratorExit)
 #: bound of a service's input queue in bytes (keys and payloads): 256 MiB, 170 000 sensor
 #: frames, or 16 of the largest payload the codec reads
 QUEUE_BYTES = 256 * 1024 * 1024
+#: the longest ``gather_s`` [s] a service may set (the per-stage latency target is 20 ms)
+MAX_GATHER_S = 0.01
 #: a stream with no accepted input for this long [s] is forgotten with its state (``evict``):
 #: ASSUMPTION, a train out of service (in service it sends 10 frames a second, standing too)
 IDLE_S = 300.0
@@ -787,6 +793,9 @@ class Service:
         queued (keep it to a dictionary look-up): None takes the sample, a string leaves it,
         counted in ``extra`` under that name and not as ``received``
         (:mod:`railgrip.services.shard`'s ``not_mine``).
+    gather_s
+        [s], 0 to :data:`MAX_GATHER_S`: how long a sample that wakes the idle worker waits
+        for the samples behind it (module docstring, step 3); 0 takes each at once.
     """
 
     def __init__(
@@ -811,6 +820,7 @@ class Service:
         max_streams: int = MAX_STREAMS,
         idle_s: float = IDLE_S,
         admit: Callable[[str], str | None] | None = None,
+        gather_s: float = 0.0,
     ):
         if not isinstance(name, str) or _NAME_RE.fullmatch(name) is None:
             raise ConfigError(
@@ -831,6 +841,9 @@ class Service:
             raise ConfigError(f"{name}: tick_interval_s must be > 0, got {tick_interval_s!r}")
         if queue_size < 1:
             raise ConfigError(f"{name}: queue_size must be >= 1, got {queue_size!r}")
+        if not 0.0 <= gather_s <= MAX_GATHER_S:
+            raise ConfigError(f"{name}: gather_s must be in 0..{MAX_GATHER_S}, got {gather_s!r}")
+        self.gather_s = gather_s
         self.name, self.options = name, options
         self.inputs = inputs
         self.queryables = dict(queryables or {})
@@ -1086,15 +1099,19 @@ class Service:
                     responder.reply(key, data)
 
     def _work(self) -> None:
-        engine, q = self.engine, self._q
+        engine, q, gather = self.engine, self._q, self.gather_s
         next_tick = time.monotonic() + self.tick_interval_s if self._tick else None
         while True:
             self._serve_queries()
             timeout = 0.5 if next_tick is None else max(0.0, next_tick - time.monotonic())
+            idle = q.qsize() == 0
             try:
                 item = q.get(timeout=timeout)
             except queue.Empty:
                 item = None
+            if gather and idle and type(item) is tuple and item[0] is not _CALL:
+                # woken by a sample: let the ones arriving meanwhile queue behind it
+                time.sleep(gather)
             if self._abort:
                 left = q.qsize() + (item is not None and item is not _STOP and item is not _WAKE)
                 engine.count("dropped_on_stop", left)
@@ -1161,6 +1178,20 @@ def parse_trains(text: str) -> list[str]:
             f"--trains {text!r}: expected comma-separated train ids (e.g. T1,T2) or '*'"
         )
     return chunks
+
+
+def add_gather_argument(parser: argparse.ArgumentParser, default_ms: float = 0.0) -> None:
+    """``--gather-ms MS``: the Service's ``gather_s`` in milliseconds (0 to
+    :data:`MAX_GATHER_S`), ``default_ms`` unless given."""
+    parser.add_argument(
+        "--gather-ms",
+        metavar="MS",
+        type=number_arg("milliseconds", inclusive=True),
+        default=default_ms,
+        help="wait this long when a sample wakes the idle worker, so that the samples "
+        f"arriving meanwhile are taken in one burst (0 to {MAX_GATHER_S * 1e3:g} ms; "
+        f"default {default_ms:g})",
+    )
 
 
 def add_trains_argument(parser: argparse.ArgumentParser) -> None:

@@ -31,15 +31,19 @@ that arrives while more input is queued behind it (``waiting() > 0``, the framew
 depth) is held; the frame that finds the queue empty, or fills the batch (``--batch N``,
 default 64), filters the whole batch with the batched kernel
 (:func:`railgrip.stages.creep.filter_frames`: trains sharing a filter and a frame length in
-one ``kbf_step`` over (N, n, 14)). With the
-queue empty every frame is its own batch: no added latency at light load, batches only
-when frames are already waiting. A 10 ms tick flushes frames left pending when the input
-behind them was rejected before reaching ``step``. ``--batch 1`` is frame-by-frame stepping.
+one ``kbf_step`` over (N, n, 14)). A frame that wakes the idle worker first waits
+``--gather-ms`` (default :data:`GATHER_MS`, 5 ms) for the frames arriving behind it (the
+framework's ``gather_s``), so that at real time the frames of many trains are filtered in one
+batch instead of one by one, for at most that much added latency; with ``--gather-ms 0`` and
+the queue empty every frame is its own batch. A 10 ms tick flushes frames left pending when
+the input behind them was rejected before reaching ``step``. ``--batch 1`` is frame-by-frame
+stepping.
 The framework's ``lag_ms`` of a held frame is taken when it joins the batch, so it
 understates by at most one batch's processing time.
 
-Batching costs nothing at light load and lets a kbf that fell behind (the machine busy
-elsewhere) catch up in a few large batches instead of frame by frame, hence the default;
+Batching lets a kbf that fell behind (the machine busy elsewhere) catch up in a few large
+batches instead of frame by frame, and the gathering makes batches at real time too (one
+worker at 100 trains: 0.75 of the CPU per train-second without it, docs/NOTES.md);
 the per-frame costs and the latency over the router are measured by ``make bench``
 (bench/results.json ``kbf`` and ``pipeline``; docs/NOTES.md). Scale out with several kbf
 workers: ``--shard I/N`` (the trains a stable hash of their id gives worker I of N,
@@ -65,6 +69,9 @@ NAME = "kbf"
 DEFAULT_BATCH = 64
 #: seconds between two flushes of frames left pending (see "Batching")
 FLUSH_S = 0.01
+#: default ``--gather-ms`` [ms]: a frame that wakes the idle worker waits this long for the
+#: frames behind it, which then join its batch (see "Batching")
+GATHER_MS = 5.0
 
 
 def _nothing_waiting() -> int:
@@ -157,7 +164,7 @@ def inputs(fleet: str, trains: list[str], keys: list[str] | None) -> list[str]:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from railgrip.services.common import add_trains_argument, number_arg
+    from railgrip.services.common import add_gather_argument, add_trains_argument, number_arg
     from railgrip.services.shard import add_shard_argument
 
     from railgrip.io.bus import add_bus_arguments
@@ -165,6 +172,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser)
     add_trains_argument(parser)
     add_shard_argument(parser)
+    add_gather_argument(parser, GATHER_MS)
     parser.add_argument(
         "--key",
         metavar="KEYEXPR",
@@ -217,5 +225,6 @@ def run(args: argparse.Namespace) -> int:
         max_streams=MAX_TRAINS,
         on_start=on_start,
         on_stop=on_stop,
+        gather_s=args.gather_ms / 1e3,
     )
     return svc.run()

@@ -301,13 +301,14 @@ class SyncDir:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from railgrip.services.common import add_trains_argument, number_arg
+    from railgrip.services.common import add_gather_argument, add_trains_argument, number_arg
     from railgrip.services.shard import add_shard_argument
 
     from railgrip.io.bus import add_bus_arguments
 
     add_trains_argument(parser)
     add_shard_argument(parser)
+    add_gather_argument(parser)
     g = parser.add_mutually_exclusive_group()
     g.add_argument(
         "--tracks",
@@ -463,6 +464,7 @@ def build(args: argparse.Namespace):
         tick_interval_s=args.state_interval,
         on_start=on_start,
         on_stop=on_stop,
+        gather_s=args.gather_ms / 1e3,
         **({"handover": handover} if args.shard is not None else {}),
     )
     return svc

@@ -497,7 +497,8 @@ def stats_of(fake_bus, name="echo"):
     return [decode(p) for _, p in fake_bus.on(stats_key("f", name, "i1"))]
 
 
-def test_service_runs_step_answers_queries_and_drains_on_stop(fake_bus):
+@pytest.mark.parametrize("gather_s", [0.0, 0.002])
+def test_service_runs_step_answers_queries_and_drains_on_stop(fake_bus, gather_s):
     stopped = []
 
     def answer(state, request):
@@ -512,6 +513,7 @@ def test_service_runs_step_answers_queries_and_drains_on_stop(fake_bus):
         expect=AdhesionEstimate,
         queryables={"test/sum/**": answer},
         on_stop=lambda state, ctx: stopped.append((state, ctx.name, ctx.instance)),
+        gather_s=gather_s,
     ).start(fake_bus)
     assert fake_bus.tokens == [liveliness_key("f", "echo", "i1")]
     n = 2000
@@ -637,6 +639,8 @@ def test_service_on_stop_failure_gives_exit_code_1(fake_bus):
         (dict(name="e", inputs=["x"]), "no step function"),
         (dict(name="e"), "needs inputs"),
         (dict(name="e", inputs=["x"], step=sum_step, queue_size=0), "queue_size"),
+        (dict(name="e", inputs=["x"], step=sum_step, gather_s=-0.001), "gather_s"),
+        (dict(name="e", inputs=["x"], step=sum_step, gather_s=0.011), "gather_s"),
     ],
 )
 def test_service_constructor_validates(kw, match):
