@@ -37,7 +37,7 @@ calibration may carry two more axes, the *conditions* (docs/NOTES.md "Normal ser
 
 Each sample of a window then has weights in the (curve creepage, braking, speed) grid
 (trilinear, clamped at the speed grid's ends; outside the condition grids the answer is
-``unknown``, up to ``CONDITION_SLACK`` above a top node counting as the node), the
+``unknown``, up to ``TOP_SLACK`` above a top node counting as the node, the speed's too), the
 window takes their mean, and the Gaussians are the weighted sums of the cells'. The
 straight, constant-speed cells are the (0, 0) condition: a straight window at
 constant speed is classified exactly as without the conditions. A cell may be uncalibrated
@@ -93,11 +93,12 @@ FORMAT = "railgrip-calibration/3"
 READABLE_FORMATS = ("railgrip-calibration/2", FORMAT)
 #: the condition axes of a calibration, in the order of its cells' first two indices
 CONDITIONS = ("curve_creepage", "braking_mps2")
-#: [-] relative margin above a condition grid's top node that still counts as the node: both
-#: conditions come from the measured speed, whose odometer scale error (wheel wear, up to
-#: ~1 %, ASSUMPTION) lifts a train braking at exactly the top node's deceleration (or a
-#: curve at its creepage node) just above it; beyond the margin the window is unknown
-CONDITION_SLACK = 0.02
+#: [-] relative margin above the top node of the speed grid and of each condition grid that
+#: still counts as the node: all three come from the measured speed, whose odometer scale
+#: error (wheel wear, up to ~1 %, ASSUMPTION) lifts a train at exactly the top speed, the
+#: top node's deceleration or a curve's creepage node just above it; beyond the margin the
+#: window is unknown
+TOP_SLACK = 0.02
 #: why a window is unknown (:meth:`Classifier.decide`), in the order the tests run
 UNKNOWN_REASONS = (
     "speed",
@@ -396,11 +397,11 @@ class Classifier:
         """(n_cells,) the window's mean interpolation weights over the grid's cells, for its
         speed samples ``V`` [m/s] and the :data:`CONDITIONS` sample by sample (one number or
         one per sample; absent: 0); None where a value lies outside its grid (the speed
-        grid with 1e-9 of slack, a condition's from 0 to its top node and
-        :data:`CONDITION_SLACK` above it, where it counts as the top node)."""
+        grid from 1e-9 below its first node, each grid to :data:`TOP_SLACK` above its top
+        node, where a value counts as the node)."""
         v = np.atleast_1d(np.asarray(V, dtype=float))
         lo, hi = self.speeds[0], self.speeds[-1]
-        if v.size == 0 or not (lo - 1e-9 <= v.min() and v.max() <= hi + 1e-9):
+        if v.size == 0 or not (lo - 1e-9 <= v.min() and v.max() <= hi * (1.0 + TOP_SLACK)):
             return None
         vals = []
         for c in CONDITIONS:
@@ -410,7 +411,7 @@ class Classifier:
                 continue
             x = np.broadcast_to(np.asarray(x, float), v.shape)
             g = self.grids[c]
-            top = g[-1] * (1.0 + CONDITION_SLACK)
+            top = g[-1] * (1.0 + TOP_SLACK)
             if not (np.all(np.isfinite(x)) and x.min() >= -1e-12 and x.max() <= top):
                 return None
             vals.append(np.ascontiguousarray(x))
@@ -465,7 +466,7 @@ class Classifier:
         :attr:`slide_fallback`'s :meth:`slide`)."""
         v = np.atleast_1d(np.asarray(speed_mps, dtype=float))
         lo, hi = self.speeds[0], self.speeds[-1]
-        if v.size == 0 or not (lo - 1e-9 <= v.min() and v.max() <= hi + 1e-9):
+        if v.size == 0 or not (lo - 1e-9 <= v.min() and v.max() <= hi * (1.0 + TOP_SLACK)):
             return "unknown", None, 0.0, "speed"
         w = self.weights(v, **conditions)
         if w is None:

@@ -19,10 +19,10 @@ from railgrip.errors import ConfigError
 from railgrip.estimation.adhesion import BRAKING_BASELINE_S, CurvingBias
 from railgrip.estimation.chain import make_estimator
 from railgrip.estimation.classify import (
-    CONDITION_SLACK,
     CONDITIONS,
     DEFAULT_PATH,
     FORMAT,
+    TOP_SLACK,
     Classifier,
     _cell_weights,
 )
@@ -147,10 +147,14 @@ def test_outside_the_grid_or_on_uncalibrated_cells_is_unknown():
     clf = Classifier(conditioned(), feature_set="without_track")
     assert clf.decide(f, 20.0, curve_creepage=2.1e-3)[3] == "condition"
     assert clf.decide(f, 20.0, braking_mps2=0.52)[3] == "condition"
-    # within CONDITION_SLACK of the top node (an odometer's scale error): the top node's answer
-    top = BG[-1] * (1.0 + CONDITION_SLACK)
+    # within TOP_SLACK of the top node (an odometer's scale error): the top node's answer
+    top = BG[-1] * (1.0 + TOP_SLACK)
     assert clf.decide(f, 20.0, braking_mps2=top) == clf.decide(f, 20.0, braking_mps2=BG[-1])
     assert clf.decide(f, 20.0, braking_mps2=top * 1.001)[3] == "condition"
+    # the speed grid's top alike
+    vtop = SPEEDS[-1] * (1.0 + TOP_SLACK)
+    assert clf.decide(f, vtop) == clf.decide(f, SPEEDS[-1])
+    assert clf.decide(f, vtop * 1.001)[3] == "speed"
     assert clf.decide(f, 20.0, curve_creepage=1e-3)[0] == "good"
     # vlow without statistics at (1e-3, 0, 20 m/s): there only good takes part
     part = Classifier(conditioned(("vlow", (1, 0, 1))), feature_set="without_track")
@@ -272,9 +276,7 @@ def test_the_deceleration_is_the_speeds_fall_over_half_a_second():
         assert c == {} or np.max(c["braking_mps2"]) <= 0.01 / BRAKING_BASELINE_S + 1e-9
     for c in braking:
         np.testing.assert_allclose(c["braking_mps2"], a, atol=0.01 / BRAKING_BASELINE_S + 1e-9)
-    assert max(np.max(c["braking_mps2"]) for c in braking) < BRAKING_MPS2[-1] * (
-        1 + CONDITION_SLACK
-    )
+    assert max(np.max(c["braking_mps2"]) for c in braking) < BRAKING_MPS2[-1] * (1 + TOP_SLACK)
 
 
 def test_weighted_statistics_are_numpys_weighted_mean_and_covariance():
