@@ -147,7 +147,7 @@ def test_posterior_between_four_cells_is_scipy_on_the_bilinear_gaussians(clf):
     assert 0.05 < post["good"] < 0.95  # a point where both classes matter
 
 
-@pytest.mark.parametrize("V", [19.9, 30.1, 0.0, math.nan])
+@pytest.mark.parametrize("V", [19.9, 30.7, 0.0, math.nan])  # the grid: 20-30 m/s, +2 % at the top
 def test_speed_outside_the_calibration_is_unknown(clf, V):
     assert clf.classify(feats(MEANS["good"][0, 0]), V) == ("unknown", None, 0.0)
 
@@ -155,6 +155,7 @@ def test_speed_outside_the_calibration_is_unknown(clf, V):
 def test_speeds_at_the_grid_ends_are_in_range(clf):
     assert clf.classify(feats(MEANS["good"][0, 0]), 20.0)[0] == "good"
     assert clf.classify(feats(MEANS["good"][1, 0]), 30.0)[0] == "good"
+    assert clf.classify(feats(MEANS["good"][1, 0]), 30.6)[0] == "good"  # within TOP_SLACK
 
 
 @pytest.mark.parametrize("missing", ["absent", "none", "nan", "inf"])
