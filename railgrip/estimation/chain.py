@@ -26,6 +26,7 @@ from railgrip.errors import ParameterError
 from railgrip.estimation.adhesion import AdhesionEstimator, EstimatorConfig
 from railgrip.estimation.classify import AdhesionClassifier
 from railgrip.estimation.kbf import KBFTuning, SteadyStateKBF, design_filter
+from railgrip.estimation.mufit import MU_GRID
 from railgrip.physics.params import DEFAULT_SETUP
 from railgrip.physics.sensors import SensorNoise
 from railgrip.physics.track import GeometryLookup, TrackLookup
@@ -50,6 +51,15 @@ MIN_CONFIDENCE = 0.97
 # windows) lie at 67.5 or more from the good class in 99 % (median 1080); those away from any
 # patch (7, all on half-scale track at 19-32 m/s) at 13-43. 55 sits in that gap.
 REJECT_GOOD_D2 = 55.0
+# The smallest standard deviation of a feature's Gaussian in the calibration's condition
+# cells (curves, braking), in stored units (railgrip.estimation.classify, "Resolution"): the
+# friction fit's log mu0 is read on MU_GRID, one step of ln 1.133 = 0.125 apart, and the
+# curve runs of one level fit the same node in every window (low: the 1 % floor, sd 0.029),
+# so that a window partly over a patch, one or two nodes off, was an outlier to every class.
+# Measured on the service profile's tuning seeds 1-8 (offline chain, cached estimates; with
+# the slide evidence of braking outliers, Classifier._slid): docs/NOTES.md "Fleet picture in
+# service". The straight constant-speed cells keep their Gaussians.
+FEATURE_RESOLUTION = {"log_mu_fit": float(np.log(MU_GRID[1] / MU_GRID[0]))}
 
 
 def operational_tuning(rate_hz: float = 100.0) -> KBFTuning:
@@ -98,13 +108,17 @@ def load_classifier(feature_set: str = "with_track", path=None) -> AdhesionClass
     """The classifier of calibration file ``path`` (default: the shipped
     ``railgrip/data/calibration_mk3.json``): a
     :class:`railgrip.estimation.classify.Classifier` of feature set ``feature_set``; the
-    with-track one falls back on the without-track set's evidence of a slide where a
-    braking window has no with-track features (``Classifier.slide``; docs/NOTES.md
-    "Normal service"), if the calibration has braking cells."""
+    with-track one falls back on the without-track set's evidence of a slide where it
+    cannot class a braking window (``Classifier.slide``; docs/NOTES.md "Normal service"),
+    if the calibration has braking cells; both take :data:`FEATURE_RESOLUTION`."""
     from railgrip.estimation.classify import DEFAULT_PATH, Classifier, read_calibration
 
     doc = read_calibration(DEFAULT_PATH if path is None else path)
-    kw = {"min_confidence": MIN_CONFIDENCE, "reject_good_d2": REJECT_GOOD_D2}
+    kw = {
+        "min_confidence": MIN_CONFIDENCE,
+        "reject_good_d2": REJECT_GOOD_D2,
+        "resolution": FEATURE_RESOLUTION,
+    }
     fallback = None
     braking = (doc.get("conditions") or {}).get("braking_mps2", [0.0])
     if feature_set == "with_track" and len(braking) > 1 and "without_track" in doc["sets"]:

@@ -59,6 +59,21 @@ the friction fit is only a lower bound and the features of dry and low rail lie 
 the posterior of the tails between the calibrated Gaussians can still pass
 ``min_confidence`` there, and this test turns such windows into ``unknown``.
 
+*Resolution.* A feature read on a grid has a spread of at least a grid step, whatever the
+calibration runs show: the friction fit's mu0 lies on
+:data:`railgrip.estimation.mufit.MU_GRID`, and the curve and braking runs of one level fit
+the same node in nearly every window. With ``resolution`` (a standard deviation per feature
+name, stored units) each class's variance of that feature is at least its square in the
+condition cells (the straight, constant-speed cells keep the calibration's Gaussians), so
+that a window one or two nodes off a class's fit (a window partly over a patch, a patch
+shorter than the window) is no outlier to every class for it.
+
+*Slides.* A braking window this set cannot class (no class calibrated on its cells, its
+features missing, or an outlier to every class: where the calibration's low and very low
+runs slid, their features are missing and those classes uncalibrated, so a partial slide's
+features lie far from every class left) takes ``slide_fallback``'s evidence of a slide
+(:meth:`Classifier.slide`) where it has one.
+
 Two feature sets, ``with_track`` (grey-box, needs synchronised track data) and
 ``without_track`` (AR(2) of the estimated moment only), each with its own calibration.
 """
@@ -291,6 +306,7 @@ class Classifier:
         min_confidence: float = 0.9,
         reject_good_d2: float | None = None,
         slide_fallback: Classifier | None = None,
+        resolution: Mapping[str, float] | None = None,
     ):
         if calibration.get("format") not in READABLE_FORMATS:
             raise ConfigError(
@@ -353,9 +369,9 @@ class Classifier:
         #: a window is low / vlow only if its squared Mahalanobis distance to the good class
         #: is above this (None: no such test; module docstring)
         self.reject_good_d2 = None if reject_good_d2 is None else float(reject_good_d2)
-        #: where a braking window has no features of this set (the synchronisation lost in
-        #: a slide), this classifier's (the without-track set's) evidence of a slide:
-        #: :meth:`slide`
+        #: where this set cannot class a braking window (no class calibrated on its cells, no
+        #: features: the synchronisation lost in a slide, or an outlier to every class),
+        #: this classifier's (the without-track set's) evidence of a slide: :meth:`slide`
         self.slide_fallback = slide_fallback
         # uncalibrated cells carry harmless numbers (never weighted for their class)
         eye = np.broadcast_to(np.eye(k), (self.n_cells, n_exc, k, k))
@@ -371,6 +387,18 @@ class Classifier:
                 for ok, m in zip(self.calibrated, self.models.values(), strict=True)
             ]
         )
+        #: [stored units] the smallest standard deviation of each named feature in the
+        #: condition cells (module docstring, "Resolution")
+        self.resolution = dict(resolution or {})
+        for name, sd in self.resolution.items():
+            if name not in self.names:
+                continue  # the other feature set's
+            if not (isinstance(sd, int | float) and math.isfinite(sd) and sd > 0):
+                raise ConfigError(f"resolution of {name} must be a number > 0, got {sd!r}")
+            i = self.names.index(name)
+            cond = slice(self.speeds.size, None)  # every cell but the (0, 0) condition's
+            var = self._covs[:, cond, :, i, i]
+            self._covs[:, cond, :, i, i] = np.maximum(var, float(sd) ** 2)
         self._log_exc = np.where(np.isfinite(self.log_exc), self.log_exc, 0.0)
         self._good: Classifier | None = None
         if "good" in self.models and len(self.models) > 1:
@@ -473,21 +501,16 @@ class Classifier:
             return "unknown", None, 0.0, "condition"
         active = self._active(w)
         if not active.any():
-            return "unknown", None, 0.0, "uncalibrated"
+            return self._slid(features, v, conditions, "uncalibrated")
         exc = features.get("excitation_m")
         if exc is None or not exc >= self.min_excitation:
             return "unknown", None, 0.0, "excitation"
         phi = feature_vector(features, self.names)
         if phi is None:
-            b = conditions.get("braking_mps2")
-            if self.slide_fallback is not None and b is not None and np.max(b) > 0.0:
-                got = self.slide_fallback.slide(features, v, **conditions)
-                if got is not None:
-                    return got
-            return "unknown", None, 0.0, "missing"
+            return self._slid(features, v, conditions, "missing")
         post, d2 = self._posterior(phi, w, math.log(exc), active)
         if d2 > self._outlier:
-            return "unknown", None, 0.0, "outlier"
+            return self._slid(features, v, conditions, "outlier")
         best = max(post, key=post.get)
         mu = sum(p * self.models[c].mu_true for c, p in post.items())
         if post[best] < self.min_confidence:
@@ -499,6 +522,17 @@ class Classifier:
             if not d2_good > self.reject_good_d2:  # good adhesion explains the window too
                 return "unknown", None, 0.0, "good_gate"
         return best, mu, post[best], None
+
+    def _slid(self, features: dict, v: np.ndarray, conditions: dict, reason: str):
+        """A braking window this set cannot class (``reason``: no class calibrated on its
+        cells, its features missing, or an outlier to every class): :attr:`slide_fallback`'s
+        :meth:`slide` where it finds one, else unknown for ``reason``."""
+        b = conditions.get("braking_mps2")
+        if self.slide_fallback is not None and b is not None and np.max(b) > 0.0:
+            got = self.slide_fallback.slide(features, v, **conditions)
+            if got is not None:
+                return got
+        return "unknown", None, 0.0, reason
 
     def slide(self, features: dict, speed_mps, **conditions):
         """("low", mu, confidence, "slide") where this classifier's features say the window's

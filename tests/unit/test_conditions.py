@@ -290,9 +290,11 @@ def test_weighted_statistics_are_numpys_weighted_mean_and_covariance():
     np.testing.assert_allclose(cov, np.cov(X, rowvar=False, aweights=w) + floor, rtol=1e-10)
 
 
-def test_a_braking_window_without_track_features_is_low_where_the_axle_slides():
-    # without-track statistics in which low and very low coincide (a slide looks the same on
-    # both) and lie far from good; the with-track set has no features in the window
+def _slide_classifier(fallback=True) -> Classifier:
+    """A with-track classifier over :func:`conditioned`'s statistics (its first two features
+    those of the without-track set, the third independent, unit variance), with the
+    without-track slide evidence: low and very low coincide there (a slide looks the same on
+    both) and lie far from good."""
     doc = conditioned()
     cls = doc["sets"]["without_track"]["classes"]
     cls["low"] = copy.deepcopy(cls["vlow"]) | {"mu_true": 0.06}
@@ -303,22 +305,75 @@ def test_a_braking_window_without_track_features_is_low_where_the_axle_slides():
         m["cov"] = (np.array(m["cov"]) + np.diag([0, 0, 1.0])).tolist()
     doc["sets"]["with_track"] = wt | {"features": ["f22", "log_mu_fit", "log_saturation"]}
     kw = {"min_confidence": 0.97, "reject_good_d2": 10.0}
-    fallback = Classifier(doc, feature_set="without_track", **kw)
-    clf = Classifier(doc, feature_set="with_track", slide_fallback=fallback, **kw)
-    slid = {NAMES[0]: _mean(3.0, 0, 0.4, 20.0, 0)[0], NAMES[1]: 2.2, "excitation_m": 1e-3}
-    slid |= {"f22": None, "mu_fit": None, "saturation": None}
-    got = clf.decide(slid, 20.0, braking_mps2=0.4)
+    back = Classifier(doc, feature_set="without_track", **kw) if fallback else None
+    return Classifier(doc, feature_set="with_track", slide_fallback=back, **kw)
+
+
+#: without-track features of a slide in :func:`_slide_classifier` (very low's mean at 0.4
+#: m/s^2 and 20 m/s), no with-track features
+SLID = {NAMES[0]: _mean(3.0, 0, 0.4, 20.0, 0)[0], NAMES[1]: 2.2, "excitation_m": 1e-3}
+SLID |= {"f22": None, "mu_fit": None, "saturation": None}
+
+
+def test_a_braking_window_without_track_features_is_low_where_the_axle_slides():
+    clf = _slide_classifier()
+    got = clf.decide(SLID, 20.0, braking_mps2=0.4)
     assert got[0] == "low" and got[3] == "slide" and got[2] >= 0.97
     assert got[1] == pytest.approx((0.06 + 0.03) / 2)  # equal posteriors of low and very low
     # not braking, or without a fallback: unknown, the features missing
-    assert clf.decide(slid, 20.0)[3] == "missing"
-    assert (
-        Classifier(doc, feature_set="with_track", **kw).decide(slid, 20.0, braking_mps2=0.4)[3]
-        == "missing"
-    )
+    assert clf.decide(SLID, 20.0)[3] == "missing"
+    assert _slide_classifier(fallback=False).decide(SLID, 20.0, braking_mps2=0.4)[3] == "missing"
     # good adhesion's without-track features while braking: no slide, still unknown
-    good = slid | {NAMES[0]: _mean(0.0, 0, 0.4, 20.0, 0)[0], NAMES[1]: 2.2}
+    good = SLID | {NAMES[0]: _mean(0.0, 0, 0.4, 20.0, 0)[0], NAMES[1]: 2.2}
     assert clf.decide(good, 20.0, braking_mps2=0.4)[3] == "missing"
+
+
+def test_a_braking_window_with_track_features_unlike_any_class_takes_the_slide_evidence():
+    # the with-track features exist but lie far from every class (a partial slide: the
+    # calibration's low and very low runs slid outright); the without-track set says slide
+    clf = _slide_classifier()
+    far = SLID | {"f22": 1e6 * (3.0 + 1.0 + 0.8 * 0.4 + 0.2), "mu_fit": 1.0, "saturation": 50.0}
+    # (the third feature, log(50.01), is 3.9 from its mean 0 in unit variance; the first two
+    # lie 3 apart from good's: an outlier, squared distance above 35.4, to every class)
+    plain = _slide_classifier(fallback=False).decide(far, 20.0, braking_mps2=0.4)
+    assert plain[:3] == ("unknown", None, 0.0) and plain[3] == "outlier"
+    got = clf.decide(far, 20.0, braking_mps2=0.4)
+    assert got[0] == "low" and got[3] == "slide"
+    assert got[:3] == clf.decide(SLID, 20.0, braking_mps2=0.4)[:3]  # the same evidence
+    # not braking: still an outlier; good's without-track features: no slide, an outlier
+    assert clf.decide(far, 20.0)[3] == "outlier"
+    good = far | {NAMES[0]: _mean(0.0, 0, 0.4, 20.0, 0)[0], NAMES[1]: 2.2}
+    assert clf.decide(good, 20.0, braking_mps2=0.4)[3] == "outlier"
+
+
+def test_a_features_resolution_floors_its_spread_in_the_condition_cells_only():
+    doc = conditioned()
+    sd = 0.5  # COV's first feature: sd 0.2, floored to 0.5; the second (0.3) has none
+    plain = Classifier(doc, feature_set="without_track")
+    floored = Classifier(doc, feature_set="without_track", resolution={NAMES[0]: sd})
+    # at a condition node (curve creepage 1e-3, 20 m/s, the first excitation cell) the
+    # window's Gaussian is that node's: the squared distance of a step dx in the first
+    # feature is dx^2 (C^-1)_00 with C the floored covariance
+    c, v, dx = 1e-3, 20.0, 1.0
+    phi = np.array(_mean(0.0, c, 0.0, v, 0)) + [dx, 0.0]
+    for clf, cov in ((plain, COV), (floored, [[sd**2, 0.01], [0.01, 0.09]])):
+        _, d2 = clf.posterior(phi, v, np.log(EXC[0]), curve_creepage=c)
+        assert d2 == pytest.approx(dx**2 * np.linalg.inv(cov)[0, 0], rel=1e-9)
+    # straight at constant speed: the calibration's Gaussians, the same answers bit for bit
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        f = {NAMES[0]: rng.uniform(0.5, 5.0), NAMES[1]: rng.uniform(1.0, 3.0)}
+        f["excitation_m"] = float(np.exp(rng.uniform(np.log(EXC[0]), np.log(EXC[1]))))
+        V = rng.uniform(10.0, 30.0, 5)
+        assert floored.decide(f, V) == plain.decide(f, V)
+    # a spread above the floor is kept: a floor below sd 0.2 changes nothing
+    low = Classifier(doc, feature_set="without_track", resolution={NAMES[0]: 0.1})
+    assert low.posterior(phi, v, np.log(EXC[0]), curve_creepage=c) == plain.posterior(
+        phi, v, np.log(EXC[0]), curve_creepage=c
+    )
+    for bad in (0.0, -1.0, float("nan"), "0.1"):
+        with pytest.raises(ConfigError, match="resolution"):
+            Classifier(doc, feature_set="without_track", resolution={NAMES[0]: bad})
 
 
 def test_straight_cells_come_only_from_a_straight_calibration(tmp_path):
