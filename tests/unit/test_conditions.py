@@ -194,43 +194,6 @@ class Asked:
         return "unknown", None, 0.0
 
 
-def test_the_estimator_gives_the_deceleration_it_brakes_with():
-    # a train braking at 0.8 m/s^2 from 30 m/s: each window's braking condition is 0.8 m/s^2
-    # sample by sample (the speed's fall over BRAKING_BASELINE_S), none at constant speed
-    rate, a = 100.0, 0.8
-    t = np.arange(2000) / rate
-    v = np.where(t < 10.0, 30.0, 30.0 - a * (t - 10.0))
-    s = np.cumsum(v) / rate
-    X = np.zeros((t.size, 18))
-    X[:, 0] = 1e-3 * np.sin(2 * np.pi * s / 20.0)  # some wheelset motion
-    clf = Asked()
-    est = make_estimator(clf, None, every_frame=True)
-    for j, k in enumerate(range(0, t.size, 10)):
-        sl = slice(k, k + 10)
-        est.push(
-            CreepEstimate(
-                fleet="f",
-                train="t",
-                seq=j,
-                t0_ns=k * 10_000_000,
-                rate_hz=rate,
-                route="r",
-                direction=1,
-                chainage_m=100.0 + s[sl],
-                speed_mps=v[sl],
-                x=X[sl],
-                sensor_seq=j,
-            )
-        )
-    # windows wholly braking from BRAKING_BASELINE_S after the onset
-    braking = [c for V, c in clf.asked if V.max() <= 30.0 - a * BRAKING_BASELINE_S + 1e-9]
-    steady = [c for V, c in clf.asked if V.min() == 30.0]
-    assert braking and steady and all(c == {} for c in steady)
-    for c in braking:
-        np.testing.assert_allclose(c["braking_mps2"], a, rtol=1e-9)
-        np.testing.assert_array_equal(c["curve_creepage"], 0.0)
-
-
 def _asked_conditions(v, rate=100.0):
     """The conditions an estimator asks its classifier for, pushed the speeds ``v``."""
     t = np.arange(v.size) / rate
@@ -257,6 +220,21 @@ def _asked_conditions(v, rate=100.0):
             )
         )
     return clf.asked
+
+
+def test_the_estimator_gives_the_deceleration_it_brakes_with():
+    # a train braking at 0.8 m/s^2 from 30 m/s: each window's braking condition is 0.8 m/s^2
+    # sample by sample (the speed's fall over BRAKING_BASELINE_S), none at constant speed
+    rate, a = 100.0, 0.8
+    t = np.arange(2000) / rate
+    asked = _asked_conditions(np.where(t < 10.0, 30.0, 30.0 - a * (t - 10.0)), rate)
+    # windows wholly braking from BRAKING_BASELINE_S after the onset
+    braking = [c for V, c in asked if V.max() <= 30.0 - a * BRAKING_BASELINE_S + 1e-9]
+    steady = [c for V, c in asked if V.min() == 30.0]
+    assert braking and steady and all(c == {} for c in steady)
+    for c in braking:
+        np.testing.assert_allclose(c["braking_mps2"], a, rtol=1e-9)
+        np.testing.assert_array_equal(c["curve_creepage"], 0.0)
 
 
 def test_the_deceleration_is_the_speeds_fall_over_half_a_second():
