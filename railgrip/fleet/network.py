@@ -21,9 +21,10 @@ length :math:`c = \max(1, \min(\texttt{core\_m}, \texttt{to\_m} - \texttt{from\_
 centred on the window's midpoint (clipped to the route), and it supports each segment the
 core overlaps with weight :math:`w` = overlap / :math:`c` (its overlap fraction).
 ``core_m`` defaults to ``segment_m``; ``core_m = inf`` gives plain whole-span overlap weighting.
-Observations of class "unknown" carry no information: they are counted and otherwise ignored,
-and so are those of a train that is not estimating (``AdhesionEstimate.estimating`` False:
-below the estimator's minimum speed).
+Observations of class "unknown" carry no class: they are counted, and they count as doubt in
+the pass of their train they fall in (``Passes``); those of a train that is not estimating
+(``AdhesionEstimate.estimating`` False: below the estimator's minimum speed) are counted and
+otherwise ignored.
 
 Measured (tests/unit/test_network.py generator: one train at 20-40 m/s either way over a 200 m
 low patch whose ends sit 0-37 m into a segment, 5 s windows reporting "low" once more than half
@@ -47,6 +48,9 @@ new pass. Per pass :math:`p` the picture accumulates, over its observations :mat
   length: the distance the midpoints have swept while touching the segment, per segment
   length. It grows with the distance run (not with the number of observations, which overlap
   heavily), is 0 for a single observation and reaches 1 during any pass that runs through;
+- the doubt: the number :math:`u_p` of the train's "unknown" observations touching the segment
+  since the pass began (its first classed observation there), against the number :math:`n_p`
+  of its classed ones, and the pass's informative share :math:`f_p = n_p / (n_p + u_p)`;
 - the mean detector confidence :math:`\bar q_p = \sum_k V_{p,k} / A_p`, the class shares
   :math:`s_{p,k} = V_{p,k} / \sum_k V_{p,k}` and the pass estimate
   :math:`\mu_p = \sum w q \mu / \sum w q`.
@@ -59,12 +63,19 @@ newest. Each pass gets the discount
 .. math::
 
     d_p = e^{-(t_0 - t_p)/\tau}
-          \prod_{q \text{ newer than } p} \left(1 - (1 - \rho)\,\kappa_q\right)
+          \prod_{q \text{ newer than } p} \left(1 - (1 - \rho)\,\kappa_q f_q\right)
 
 with ``tau_s`` :math:`\tau` (default 900 s) and ``recency`` :math:`\rho` (default 0.25): every
 fully covering newer pass multiplies an older pass's weight by :math:`\rho`, and a newer pass
 still sweeping into the segment discounts it only in proportion to what it has covered (so the
-estimate hands over smoothly while a train crosses the segment). With
+estimate hands over smoothly while a train crosses the segment). A newer pass hands the segment
+over only as far as its observations there were classed (:math:`f_q`): one whose windows over
+the segment were mostly "unknown" (the estimator could not tell) does not overrule an older
+pass that could, whatever its few classed windows say. Measured on generated service-profile
+scenarios (docs/NOTES.md "Fleet picture in service"): every false alarm of the soak seeds 2007
+and 2009 and of the lab soak seed 1009 was such a pass, two or three low / very low windows
+among unknown ones on half-scale track, overruling an older train's good pass (bad share
+:math:`1 / (1 + \rho) = 0.8` at a detector confidence near 1: fused confidence 0.77-0.81). With
 :math:`\omega_p = d_p \kappa_p \bar q_p`:
 
 - class shares :math:`S_k = \sum_p \omega_p s_{p,k} / \sum_p \omega_p` and the bad share
@@ -284,11 +295,13 @@ class _Pass:
         "mw",
         "lo",
         "hi",
+        "nu",
         "enc",
     )
 
     def __init__(self, train: str, t: float, mid: float):
         self.train, self.t_first, self.t_last, self.n = train, t, t, 0
+        self.nu = 0  # the train's "unknown" observations of the segment since the pass began
         self.A = self.vg = self.vl = self.vv = self.mm = self.mw = 0.0
         self.lo = self.hi = mid  # extent of the window midpoints [m]
         self.enc: str | None = None  # JSON text of to_list(), None once changed
@@ -307,12 +320,14 @@ class _Pass:
             self.mw,
             self.lo,
             self.hi,
+            self.nu,
         ]
 
     @classmethod
     def from_list(cls, v: list) -> _Pass:
         p = cls(str(v[0]), float(v[1]), float(v[10]))
         p.hi = float(v[11])
+        p.nu = int(v[12])
         p.t_last, p.n = float(v[2]), int(v[3])
         p.A, p.vg, p.vl, p.vv, p.mm, p.mw = (float(x) for x in v[4:10])
         return p
@@ -483,10 +498,8 @@ class NetworkPicture:
         if not est.estimating:  # below the estimator's minimum speed: no evidence at all
             self.stats["not_estimating"] += 1
             return []
-        if cls == "unknown":
-            self.stats["unknown"] += 1
-            return []
-        self.stats["informative"] += 1
+        unknown = cls == "unknown"
+        self.stats["unknown" if unknown else "informative"] += 1
         cfg = self.config
         seg_m = cfg.segment_m
         # the core: c metres centred on the window's midpoint, clipped to the route
@@ -494,7 +507,8 @@ class NetworkPicture:
         mid = 0.5 * (a + b)
         lo, hi = max(mid - 0.5 * c, 0.0), min(mid + 0.5 * c, L)
         if hi <= lo:
-            self.stats["off_route"] += 1
+            if not unknown:
+                self.stats["off_route"] += 1
             return []
         segs = self._segs[route]
         nseg = self._nseg[route]
@@ -514,6 +528,19 @@ class NetworkPicture:
                 continue
             w = (ov_hi - ov_lo) / c
             s = segs[k]
+            if unknown:
+                # doubt in the train's pass over the segment, if one has begun (Passes)
+                p = None if s is None else self._open_pass(s, train, t)
+                if p is None:
+                    continue
+                s.enc = p.enc = None
+                p.nu += 1
+                self._fuse(s, s_hi - s_lo)
+                if self._publish_due(s):
+                    s.pub = (s.cls, s.mu, s.conf, s.n_passes, len(s.trains))
+                    out.append(self._segment_record(route, k, s, self._next_segment_seq(route, k)))
+                touched.append(k)
+                continue
             if s is None:
                 s = segs[k] = _Seg()
             s.enc = None  # it changes below (passes, fusion, alert state)
@@ -544,6 +571,8 @@ class NetworkPicture:
                 s.pub = (s.cls, s.mu, s.conf, s.n_passes, len(s.trains))
                 out.append(self._segment_record(route, k, s, self._next_segment_seq(route, k)))
             touched.append(k)
+        if unknown and not touched:
+            return out
         events = self._alerts[route].update(
             segs, touched, t, wall_ns, cfg, lambda k: self.bounds(route, k)
         )
@@ -551,11 +580,19 @@ class NetworkPicture:
             out.append(self._alert_record(route, kind, al, t, wall_ns, merged_into))
         return out
 
-    def _pass_for(self, s: _Seg, train: str, t: float, mid: float) -> _Pass:
+    def _open_pass(self, s: _Seg, train: str, t: float) -> _Pass | None:
+        """The pass of ``train`` over segment ``s`` that an observation at ``t`` belongs to,
+        None if it would open a new one."""
         gap = self.config.pass_gap_s
         for p in s.passes:
             if p.train == train and t - p.t_last <= gap and p.t_first - t <= gap:
                 return p
+        return None
+
+    def _pass_for(self, s: _Seg, train: str, t: float, mid: float) -> _Pass:
+        p = self._open_pass(s, train, t)
+        if p is not None:
+            return p
         p = _Pass(train, t, mid)
         s.passes.append(p)
         s.n_passes += 1
@@ -594,7 +631,8 @@ class NetworkPicture:
                 k_newest = kappa
             tp = p.t_last
             d = carry if tp == t0 else carry * exp(-(t0 - tp) / tau)  # (exp(-0) = 1)
-            carry *= 1.0 - one_minus_rho * kappa
+            # the handover to this pass: as far as it covered the segment and was classed
+            carry *= 1.0 - one_minus_rho * kappa * (p.n / (p.n + p.nu) if p.n else 0.0)
             A, vg, vl, vv = p.A, p.vg, p.vl, p.vv
             V = vg + vl + vv
             if A <= 0.0:

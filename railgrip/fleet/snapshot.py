@@ -7,12 +7,12 @@ number). It does not hold the fleet (given again on restore) or the ``seq`` of t
 streams, which a restored picture starts at 0. The log of alert events is the aggregator's
 history, not the picture's.
 
-Layout (format ``railgrip.NetworkPicture/2``)::
+Layout (format ``railgrip.NetworkPicture/3``)::
 
     {"format": ..., "config": {FusionConfig fields; core_m inf as "inf"},
      "routes": {id: length_m}, "stats": {...},
      "segments": {route: {"<k>": {"passes": [[train, t_first, t_last, n, A, V_good, V_low,
-                                              V_vlow, sum wq mu, sum wq, lo, hi], ...],
+                                              V_vlow, sum wq mu, sum wq, lo, hi, u], ...],
                                   "n_passes", "trains", "last_update_s", "pub", "fused",
                                   "alerting"}}},
      "alerts": {route: {"next": n, "active": [[alert_id, segments, severity, from_m, to_m,
@@ -40,7 +40,7 @@ from railgrip.records import ADHESION_CLASSES
 
 __all__ = ["FORMAT", "from_dict", "to_dict", "to_json"]
 
-FORMAT = "railgrip.NetworkPicture/2"
+FORMAT = "railgrip.NetworkPicture/3"
 #: the snapshot's JSON text: compact, no NaN / Infinity
 _COMPACT = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
 

@@ -602,6 +602,56 @@ def test_min_bad_confidence_keeps_a_segment_out_of_low_on_weak_evidence():
     assert weak.adhesion_class != "low" and weak.adhesion_class != "vlow"
 
 
+def _doubtful_pass(bad: dict[float, str]) -> list[AdhesionEstimate]:
+    """Train "a" classes 0..600 m good, then 100 s later train "b" runs the same windows
+    (105 m, every 0.5 s at 21 m/s, newest end at x) and classes the windows ending at the
+    keys of ``bad`` as their values, every other one unknown (the shape of the soak's false
+    alarms, docs/NOTES.md "Fleet picture in service")."""
+    out = []
+    for k in range(10, 58):
+        x = 10.5 * k
+        out.append(_obs("a", a=x - 105.0, b=x, t=0.5 * k, cls="good", mu=0.4, q=1.0))
+    for k in range(10, 58):
+        x = 10.5 * k
+        cls = bad.get(x, "unknown")
+        q, mu = (0.0, None) if cls == "unknown" else (1.0, MU[cls])
+        out.append(_obs("b", a=x - 105.0, b=x, t=100.0 + 0.5 * k, cls=cls, mu=mu, q=q))
+    return out
+
+
+def _shown_bad(pic, stream) -> set[int]:
+    """The segments ever published low / vlow while ``stream`` is fed into ``pic``."""
+    bad = set()
+    for e in stream:
+        for m in segments_of(pic.observe(e)):
+            if m.adhesion_class in ("low", "vlow"):
+                bad.add(m.segment)
+    return bad
+
+
+def test_a_pass_of_unknown_windows_does_not_overrule_an_older_good_pass():
+    """Doubt hands nothing over: a pass whose windows over a segment were mostly unknown,
+    with two very low ones 1 s apart, leaves the older pass's good standing; the same two
+    windows without the unknown one between them (or with it very low too: a patch that
+    appeared) overrule it (bad share 1 / (1 + recency) = 0.8 > 0.75)."""
+    from railgrip.fleet.network import operational_picture
+
+    two = {430.5: "vlow", 409.5: "vlow"}  # 420.0 between them unknown
+    doubtful = _doubtful_pass(two)
+    assert _shown_bad(operational_picture({"r": 1000.0}), doubtful) == set()
+    no_doubt = [e for e in doubtful if e.adhesion_class != "unknown" or e.train == "a"]
+    assert {19, 20} <= _shown_bad(operational_picture({"r": 1000.0}), no_doubt)
+    appeared = _doubtful_pass({**two, 420.0: "vlow"})
+    assert {19, 20} <= _shown_bad(operational_picture({"r": 1000.0}), appeared)
+    # the doubt is part of the snapshot: a restored picture goes on the same way
+    pic = operational_picture({"r": 1000.0})
+    i = next(i for i, e in enumerate(doubtful) if e.train == "b" and e.to_m == 420.0)
+    _shown_bad(pic, doubtful[: i + 1])
+    again = snapshot.from_dict(json.loads(snapshot.to_json(pic)))
+    assert _shown_bad(again, doubtful[i + 1 :]) == set()
+    assert again.segment("r", 20).adhesion_class == "good"
+
+
 def _sweep(pic, patches, *, v=30.0, window_m=150.0, x_end=2000.0, t0=0.0, train="a"):
     """One train at ``v`` [m/s] along 0..x_end with windows of ``window_m`` every 0.5 s, a
     detector that says low once 30 % of its window is on a patch, good below 10 %, unknown
