@@ -260,8 +260,15 @@ def test_bad_input_is_counted_by_reason_and_kbf_and_recorder_keep_going(
         "duplicate": 1,
     }
     for name, inst in (("kbf", "k"), ("recorder", "rec")):
+        # counted received on arrival, rejected once the worker has read the message
         st = wait_until(
-            lambda n=name, i=inst: (s := stats(bus, fleet, n, i)).received == 17 and s, 10, name
+            lambda n=name, i=inst: (
+                (s := stats(bus, fleet, n, i)).received == 17
+                and sum(s.rejected.values()) >= sum(want.values())
+                and s
+            ),
+            10,
+            name,
         )
         assert st.rejected == want, (name, st.rejected)
         assert st.gaps == 2

@@ -169,6 +169,11 @@ def stats(bus: Bus, fleet: str, name: str, instance: str) -> ServiceStats:
     return decode(replies[0][1], ServiceStats)
 
 
+def n_rejected(bus: Bus, fleet: str, name: str, instance: str) -> int:
+    """How many messages the service has rejected, for every reason."""
+    return sum(stats(bus, fleet, name, instance).rejected.values())
+
+
 def publisher(bus: Bus, key: str):
     pub = declare_publisher(bus.session, key, block=True)
     wait_until(lambda: pub.matching_status.matching, 10, f"a subscriber on {key}")
@@ -459,6 +464,9 @@ def test_bad_input_is_counted_by_reason_in_lsq_and_aggregator_and_later_input_pr
     apub.put(encode(dataclasses.replace(x[1], route="nowhere")))  # unknown route
     apub.put(encode(x[3]))  # a gap of 1: seq 2 never came
     wait_until(lambda: stats(bus, fleet, "aggregator", "a1").received == 55, 10, "bad ones")
+    # a message is counted received on arrival, rejected once the worker has read it
+    wait_until(lambda: n_rejected(bus, fleet, "aggregator", "a1") >= 3, 10, "rejected")
+    wait_until(lambda: n_rejected(bus, fleet, "lsq", "l1") >= 8, 10, "lsq's rejected")
     lsq_st = stats(bus, fleet, "lsq", "l1")
     assert lsq_st.rejected == {
         "malformed": 1,
