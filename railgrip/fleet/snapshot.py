@@ -41,6 +41,10 @@ from railgrip.records import ADHESION_CLASSES
 __all__ = ["FORMAT", "from_dict", "to_dict", "to_json"]
 
 FORMAT = "railgrip.NetworkPicture/3"
+#: the format before each pass counted its train's unknown windows (``u``): read with u = 0,
+#: the doubt such a pass would have carried not known, so that an aggregator's picture
+#: survives the upgrade
+OLDER_FORMAT = "railgrip.NetworkPicture/2"
 #: the snapshot's JSON text: compact, no NaN / Infinity
 _COMPACT = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
 
@@ -113,9 +117,24 @@ def to_json(pic: NetworkPicture) -> str:
     return f'{head[:-1]},"segments":{{{segments}}},"alerts":{enc(_alerts(pic))}}}'
 
 
+def _from_older(d: dict) -> dict:
+    """An :data:`OLDER_FORMAT` snapshot in this format: every pass's ``u`` 0 (a copy)."""
+    out = dict(d, format=FORMAT)
+    try:
+        out["segments"] = {
+            r: {k: dict(sd, passes=[[*v, 0] for v in sd["passes"]]) for k, sd in segs.items()}
+            for r, segs in d["segments"].items()
+        }
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise ConfigError(f"network picture snapshot is damaged: {exc!r}") from None
+    return out
+
+
 def from_dict(d: dict, *, fleet: str = "default") -> NetworkPicture:
     """The picture of a snapshot, publishing as ``fleet``; ConfigError if ``d`` is not a
-    snapshot of this format or is damaged."""
+    snapshot of this format (or :data:`OLDER_FORMAT`) or is damaged."""
+    if isinstance(d, dict) and d.get("format") == OLDER_FORMAT:
+        d = _from_older(d)
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         got = d.get("format") if isinstance(d, dict) else type(d).__name__
         raise ConfigError(

@@ -548,6 +548,27 @@ def test_snapshot_of_whole_window_config_and_bad_snapshots():
         snapshot.from_dict(elsewhere)
 
 
+def test_a_snapshot_of_the_older_format_restores_with_no_doubt_counted():
+    sc = clearing_scenario()
+    obs = fleet_stream(sc, flip=0.05, seed=3)
+    pic = NetworkPicture({"r": 3000.0}, tau_s=600.0, fleet="f")
+    for o in obs[: len(obs) // 2]:
+        pic.observe(o)
+    now = snapshot.to_dict(pic)
+    older = json.loads(json.dumps(now))
+    older["format"] = snapshot.OLDER_FORMAT
+    for segs in older["segments"].values():
+        for sd in segs.values():
+            sd["passes"] = [v[:-1] for v in sd["passes"]]  # no u
+    twin = snapshot.to_dict(snapshot.from_dict(older, fleet="f"))
+    for segs in now["segments"].values():
+        for sd in segs.values():
+            sd["passes"] = [[*v[:-1], 0] for v in sd["passes"]]
+    assert twin == now
+    with pytest.raises(ConfigError, match="damaged"):
+        snapshot.from_dict({**older, "segments": None})
+
+
 def test_to_json_is_the_snapshot_text_while_the_picture_changes():
     """to_json re-encodes only what changed, and is json.dumps(to_dict()) at every point:
     while segments change and alerts come and go, after unknown observations (only stats
