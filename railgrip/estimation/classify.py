@@ -421,6 +421,15 @@ class Classifier:
     def load(cls, path: str | Path = DEFAULT_PATH, **kw) -> Classifier:
         return cls(read_calibration(path), **kw)
 
+    def _in_speed_grid(self, v: np.ndarray) -> bool:
+        """Whether the speed samples ``v`` [m/s] lie in the speed grid: from 1e-9 below its
+        first node to :data:`TOP_SLACK` above its last."""
+        return bool(
+            v.size
+            and self.speeds[0] - 1e-9 <= v.min()
+            and v.max() <= self.speeds[-1] * (1.0 + TOP_SLACK)
+        )
+
     def weights(self, V, **conditions) -> np.ndarray | None:
         """(n_cells,) the window's mean interpolation weights over the grid's cells, for its
         speed samples ``V`` [m/s] and the :data:`CONDITIONS` sample by sample (one number or
@@ -428,8 +437,7 @@ class Classifier:
         grid from 1e-9 below its first node, each grid to :data:`TOP_SLACK` above its top
         node, where a value counts as the node)."""
         v = np.atleast_1d(np.asarray(V, dtype=float))
-        lo, hi = self.speeds[0], self.speeds[-1]
-        if v.size == 0 or not (lo - 1e-9 <= v.min() and v.max() <= hi * (1.0 + TOP_SLACK)):
+        if not self._in_speed_grid(v):
             return None
         vals = []
         for c in CONDITIONS:
@@ -493,8 +501,7 @@ class Classifier:
         :data:`UNKNOWN_REASONS`; None for a class, "slide" for the low of
         :attr:`slide_fallback`'s :meth:`slide`)."""
         v = np.atleast_1d(np.asarray(speed_mps, dtype=float))
-        lo, hi = self.speeds[0], self.speeds[-1]
-        if v.size == 0 or not (lo - 1e-9 <= v.min() and v.max() <= hi * (1.0 + TOP_SLACK)):
+        if not self._in_speed_grid(v):
             return "unknown", None, 0.0, "speed"
         w = self.weights(v, **conditions)
         if w is None:
