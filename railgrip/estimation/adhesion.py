@@ -835,9 +835,7 @@ class AdhesionEstimator:
             T, V = t, v
         else:
             T, V = np.concatenate((self._v_prev[0], t)), np.concatenate((self._v_prev[1], v))
-        n0 = T.shape[0] - t.shape[0]
-        j = np.searchsorted(T, t - (BRAKING_BASELINE_S + 1e-9), side="left")
-        j = np.minimum(j, np.arange(n0, T.shape[0]))
+        j = np.searchsorted(T, t - (BRAKING_BASELINE_S + 1e-9), side="left")  # <= each's own
         dt = t - T[j]
         a = np.zeros(t.shape[0])
         ok = dt > 0.0
