@@ -275,15 +275,11 @@ def runs_filling(planes) -> Callable[[Case], bool]:
 def _fill_missing(path: Path, progress, jobs: int) -> dict:
     """``path``'s calibration on this grid (:func:`extend_braking_nodes`) with the braking
     planes it does not calibrate fitted to their runs (see :func:`calibrate`)."""
-    doc = json.loads(path.read_text())
     try:
-        doc = extend_braking_nodes(doc)
-    except ConfigError as e:
-        raise ConfigError(f"{path}: {e}") from None
-    planes = missing_planes(doc)
-    if not planes:
-        raise ConfigError(f"{path}: every condition plane is calibrated, nothing to fill")
-    try:
+        doc = extend_braking_nodes(json.loads(path.read_text()))
+        planes = missing_planes(doc)
+        if not planes:
+            raise ConfigError("every condition plane is calibrated, nothing to fill")
         select = runs_filling(planes)
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
@@ -449,17 +445,22 @@ def condition_cases(seeds=CONDITION_SEEDS, scales=SCALES) -> list[tuple[Case, fl
         )
         return prof, BRAKE_HOLD_S + (BRAKE_FROM_MPS - BRAKE_TO_MPS) / a
 
+    def curve(s0: float, h: float, v_radius: float, v_lead: float, end_m: float):
+        # the constant curve asking creepage s0 with cant h at v_radius, entered through the
+        # clothoid after CURVE_LEAD_S at v_lead, to end_m of running; None where none asks it
+        r = curve_radius_m(s0, h, v_radius, bias)
+        if r is None:
+            return None
+        start = X_START_M + v_lead * CURVE_LEAD_S + DEFAULT_REACH_M
+        return (Curve(start, X_START_M + end_m + 99.0, r, h, CURVE_TRANSITION_M),)
+
     out = []
     for v in CURVE_SPEEDS:
         for s0 in CURVE_CREEPAGE[1:]:
             for h in CURVE_CANTS_M:
-                r = curve_radius_m(s0, h, v, bias)
-                if r is None:
-                    continue
-                start = X_START_M + v * CURVE_LEAD_S + DEFAULT_REACH_M
-                end = X_START_M + v * CURVE_DURATION_S + 99.0
-                cv = (Curve(start, end, r, h, CURVE_TRANSITION_M),)
-                out += cells(CURVE_DURATION_S, speed_mps=v, curves=cv)
+                cv = curve(s0, h, v, v, v * CURVE_DURATION_S)
+                if cv is not None:
+                    out += cells(CURVE_DURATION_S, speed_mps=v, curves=cv)
     for a in BRAKING_MPS2[1:]:
         prof, dur = braking(a)
         out += cells(dur, profile=prof)
@@ -470,13 +471,9 @@ def condition_cases(seeds=CONDITION_SEEDS, scales=SCALES) -> list[tuple[Case, fl
         prof, dur = braking(a)
         for s0 in CURVE_CREEPAGE[1:]:
             for h in CURVE_CANTS_M:
-                r = curve_radius_m(s0, h, CURVE_BRAKE_REF_MPS, bias)
-                if r is None:
-                    continue
-                start = X_START_M + BRAKE_FROM_MPS * CURVE_LEAD_S + DEFAULT_REACH_M
-                end = X_START_M + float(prof.at(dur)[0]) + 99.0
-                cv = (Curve(start, end, r, h, CURVE_TRANSITION_M),)
-                out += cells(dur, profile=prof, curves=cv)
+                cv = curve(s0, h, CURVE_BRAKE_REF_MPS, BRAKE_FROM_MPS, float(prof.at(dur)[0]))
+                if cv is not None:
+                    out += cells(dur, profile=prof, curves=cv)
     return out
 
 
